@@ -1,0 +1,274 @@
+"""One validated configuration tree (pydantic, ``extra="forbid"``, frozen after load).
+
+``load_config(name_or_path)`` accepts a built-in scenario name (``riskmpc scenarios`` lists them) or a
+path to a TOML/YAML scenario file. Unknown keys, wrong types and contradictory values fail at load
+with a ``ConfigError`` whose message names the key and the value.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from riskmpc.world.spec import WorldConfig
+
+__all__ = [
+    "ConfigError",
+    "GridConfig",
+    "PlannerConfig",
+    "PredictorConfig",
+    "RiskConfig",
+    "ScenarioConfig",
+    "SolverConfig",
+    "Weights",
+    "builtin_scenarios",
+    "load_config",
+]
+
+
+class ConfigError(ValueError):
+    """A scenario or planner configuration is invalid; the message names the key and the value."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class Weights(_Model):
+    """Weights of the functional (26)-(27). Matrices are diagonal; Q and P act on the reduced error
+    (7) [eX, eY, e_psi], R and S on [v_cmd, w_cmd] and its increment."""
+
+    Q: tuple[NonNegFloat, NonNegFloat, NonNegFloat] = (4.0, 4.0, 0.3)
+    R: tuple[NonNegFloat, NonNegFloat] = (0.05, 0.05)
+    S: tuple[NonNegFloat, NonNegFloat] = (0.5, 0.5)
+    P: tuple[NonNegFloat, NonNegFloat, NonNegFloat] = (20.0, 20.0, 0.0)
+    risk: NonNegFloat = 17.5  # w_r of (26)
+    map: NonNegFloat = 1.0  # rho of (27)
+
+
+class RiskConfig(_Model):
+    """Collision risk (21)-(25), the risk map (16)-(18) and the safety constraints (29)/(30)."""
+
+    d_margin: NonNegFloat = 0.1  # (22)
+    epsilon: PositiveFloat = 0.05  # epsilon of (23)
+    c_max: PositiveFloat = 200.0  # C_max of (24)
+    k_sigma: NonNegFloat = 1.0  # reliability coefficient k of (25)
+    influence_distance: PositiveFloat = 2.5  # C^(j) is counted only while d_eff - d_safe < this (m)
+    constraint: Literal["chance", "inflated", "none"] = "chance"  # (30), (29), or risk cost only
+    chance_epsilon: Annotated[float, Field(gt=0, lt=0.5)] = 0.05  # epsilon of (30)
+    slack_weight: PositiveFloat = 1.0e4  # exact L1 penalty on the safety-constraint slack
+    alpha: NonNegFloat = 1.0  # (16) occupancy weight
+    beta: NonNegFloat = 0.5  # (16) dynamic-risk weight
+    gamma: NonNegFloat = 0.5  # (16) uncertainty weight
+    sigma_d: PositiveFloat = 0.5  # (17) m
+    sigma_u: PositiveFloat = 0.7  # (18) m
+    static_points: Annotated[int, Field(ge=0, le=200)] = 24  # occupied cells treated as static obstacles
+    static_point_spacing: PositiveFloat = 0.3  # m, minimum spacing of those points
+    occupied_threshold: Annotated[float, Field(gt=0.5, lt=1.0)] = 0.65
+
+
+class GridConfig(_Model):
+    """Planner-side occupancy grid, log-odds update (15)."""
+
+    origin: tuple[Finite, Finite] = (0.0, 0.0)
+    size: tuple[PositiveFloat, PositiveFloat] = (20.0, 20.0)
+    resolution: PositiveFloat = 0.2
+    prior: Annotated[float, Field(gt=0, lt=1)] = 0.5  # p_0(c)
+    p_hit: Annotated[float, Field(gt=0.5, lt=1)] = 0.7  # inverse sensor model, cell at the range reading
+    p_free: Annotated[float, Field(gt=0, lt=0.5)] = 0.35  # inverse sensor model, cells the beam crossed
+    l_min: Finite = -4.0
+    l_max: Finite = 4.0
+
+    @model_validator(mode="after")
+    def _check(self) -> GridConfig:
+        if self.l_min >= self.l_max:
+            raise ValueError(f"l_min ({self.l_min}) must be below l_max ({self.l_max})")
+        return self
+
+
+class SolverConfig(_Model):
+    type: Literal["ipopt", "sampling"] = "ipopt"
+    max_iter: Annotated[int, Field(ge=1)] = 80
+    tolerance: PositiveFloat = 1.0e-4
+    max_solve_ms: PositiveFloat = 250.0  # time budget of one solve; over it the best iterate or fallback
+    # sampling solver (MPPI)
+    samples: Annotated[int, Field(ge=8)] = 1024
+    iterations: Annotated[int, Field(ge=1)] = 3
+    temperature: PositiveFloat = 1.0
+    noise_v: PositiveFloat = 0.3
+    noise_w: PositiveFloat = 0.6
+    seed: int = 0
+    strict: bool = False  # raise instead of falling back
+
+
+class PredictorConfig(_Model):
+    type: Literal["cv", "none", "neural"] = "cv"
+    model: str | None = None  # path to a checkpoint for "neural"; None = the shipped model
+    accel_noise: PositiveFloat = 0.5  # CV process noise: white acceleration spectral density (m^2/s^3)
+    position_noise: PositiveFloat = 0.05  # std of observed positions (m)
+    initial_speed_std: PositiveFloat = 1.0  # prior std of velocity for a one-point track (m/s)
+    max_history: Annotated[int, Field(ge=1)] = 20
+
+
+class PlannerConfig(_Model):
+    """Everything the planner needs, and nothing of the simulator."""
+
+    dt: PositiveFloat = 0.15
+    prediction_horizon: Annotated[int, Field(ge=1, le=200)] = 12  # N_p
+    control_horizon: Annotated[int, Field(ge=1, le=200)] | None = None  # N_c; None = N_p
+    v_min: Finite = 0.0
+    v_max: PositiveFloat = 1.25
+    w_max: PositiveFloat = 1.5  # |w| <= w_max, (28)
+    angular_accel_max: PositiveFloat = 4.0  # |(w_{i} - w_{i-1}) / dt| <= a_max, (28)
+    tau_v: PositiveFloat = 0.3
+    tau_w: PositiveFloat = 0.2
+    robot_radius: PositiveFloat = 0.3
+    goal_tolerance: PositiveFloat = 0.15
+    weights: Weights = Weights()
+    risk: RiskConfig = RiskConfig()
+    grid: GridConfig = GridConfig()
+    solver: SolverConfig = SolverConfig()
+    predictor: PredictorConfig = PredictorConfig()
+
+    @property
+    def w_min(self) -> float:
+        return -self.w_max
+
+    @property
+    def horizon_control(self) -> int:
+        return self.control_horizon or self.prediction_horizon
+
+    @model_validator(mode="after")
+    def _check(self) -> PlannerConfig:
+        if self.v_min >= self.v_max:
+            raise ValueError(f"v_min ({self.v_min}) must be below v_max ({self.v_max})")
+        if self.dt > self.tau_v or self.dt > self.tau_w:
+            raise ValueError(
+                f"dt ({self.dt}) must not exceed tau_v ({self.tau_v}) or tau_w ({self.tau_w}):"
+                " the Euler-discretised actuator lag of (4) would overshoot"
+            )
+        if self.control_horizon is not None and self.control_horizon > self.prediction_horizon:
+            raise ValueError(
+                f"control_horizon ({self.control_horizon}) must not exceed"
+                f" prediction_horizon ({self.prediction_horizon})"
+            )
+        return self
+
+
+class ScenarioConfig(_Model):
+    """A whole experiment: the simulated world, the planner, the episode length K and the seed."""
+
+    name: str = "unnamed"
+    description: str = ""
+    seed: int = 0
+    steps: Annotated[int, Field(ge=1)] = 220  # K
+    world: WorldConfig
+    planner: PlannerConfig = PlannerConfig()
+
+    @model_validator(mode="after")
+    def _check(self) -> ScenarioConfig:
+        if not math.isclose(self.world.dt, self.planner.dt):
+            raise ValueError(f"world.dt ({self.world.dt}) and planner.dt ({self.planner.dt}) must agree")
+        return self
+
+
+def format_validation_error(err: ValidationError, source: str) -> str:
+    """One line per problem: ``source: key.path: message (got value)``."""
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"]) or "<root>"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        value = e.get("input")
+        lines.append(f"{source}: {loc}: {msg} (got {value!r})")
+    return "; ".join(lines)
+
+
+def builtin_scenarios() -> dict[str, str]:
+    """Built-in scenario names and their one-line descriptions."""
+    out: dict[str, str] = {}
+    for entry in sorted(resources.files("riskmpc.scenarios").iterdir(), key=lambda p: p.name):
+        if entry.name.endswith((".toml", ".yaml", ".yml")):
+            data = _parse_text(entry.read_text(encoding="utf-8"), entry.name)
+            lines = str(data.get("description", "")).strip().splitlines()
+            out[entry.name.rsplit(".", 1)[0]] = lines[0] if lines else ""
+    return out
+
+
+def _parse_text(text: str, source: str) -> dict[str, Any]:
+    try:
+        if source.endswith(".toml"):
+            data = tomllib.loads(text)
+        else:
+            data = yaml.safe_load(text)
+    except (tomllib.TOMLDecodeError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{source}: not a valid {'TOML' if source.endswith('.toml') else 'YAML'} file: {exc}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: a scenario file must hold a table of keys, got {type(data).__name__}")
+    return data
+
+
+def _read_source(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
+    path = Path(name_or_path)
+    if path.suffix in (".toml", ".yaml", ".yml"):
+        if not path.is_file():
+            raise ConfigError(f"scenario file not found: {str(path)!r}")
+        return _parse_text(path.read_text(encoding="utf-8"), str(path)), str(path)
+    name = str(name_or_path)
+    for ext in (".toml", ".yaml", ".yml"):
+        entry = resources.files("riskmpc.scenarios").joinpath(name + ext)
+        if entry.is_file():
+            return _parse_text(entry.read_text(encoding="utf-8"), name + ext), name + ext
+    known = ", ".join(builtin_scenarios())
+    raise ConfigError(f"unknown scenario {name!r}: not a built-in ({known}) nor a .toml/.yaml file")
+
+
+def load_config(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> Any:
+    """Load and validate a scenario; returns a frozen ``ScenarioConfig``.
+
+    ``overrides`` is a nested dict merged over the file's contents before validation
+    (e.g. ``{"planner": {"solver": {"type": "sampling"}}}``)."""
+    data, source = _read_source(name_or_path)
+    if overrides:
+        data = _merge(data, overrides)
+    return validate_scenario(data, source)
+
+
+def validate_scenario(data: dict[str, Any], source: str = "<dict>") -> Any:
+    try:
+        return ScenarioConfig.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, source)) from None
+
+
+def planner_config(data: dict[str, Any] | None = None, **kwargs: Any) -> PlannerConfig:
+    """Build a validated ``PlannerConfig`` from a dict and/or keyword arguments."""
+    merged = _merge(dict(data or {}), kwargs)
+    try:
+        return PlannerConfig.model_validate(merged)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, "planner")) from None
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
