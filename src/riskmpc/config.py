@@ -64,7 +64,9 @@ class RiskConfig(_Model):
     epsilon: PositiveFloat = 0.05  # epsilon of (23)
     c_max: PositiveFloat = 200.0  # C_max of (24)
     k_sigma: NonNegFloat = 1.0  # reliability coefficient k of (25)
-    influence_distance: PositiveFloat = 2.5  # C^(j) is counted only while d_eff - d_safe < this (m)
+    # None = the paper's (23) exactly (every obstacle counts at any distance); a number z_c truncates it
+    # continuously: C = max(0, 1/(z + eps) - 1/(z_c + eps)) for z = d_eff - d_safe > 0
+    influence_distance: PositiveFloat | None = None
     constraint: Literal["chance", "inflated", "none"] = "chance"  # (30), (29), or risk cost only
     chance_epsilon: Annotated[float, Field(gt=0, lt=0.5)] = 0.05  # epsilon of (30)
     slack_weight: PositiveFloat = 1.0e4  # exact L1 penalty on the safety-constraint slack
@@ -173,6 +175,8 @@ class ScenarioConfig(_Model):
     description: str = ""
     seed: int = 0
     steps: Annotated[int, Field(ge=1)] = 220  # K
+    stop_at_goal: bool = True  # end the episode when the goal is reached (False: always run K steps)
+    snapshot_every: Annotated[int, Field(ge=1)] = 10  # risk-map snapshots for figures/animation, steps
     world: WorldConfig
     planner: PlannerConfig = PlannerConfig()
 

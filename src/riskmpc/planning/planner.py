@@ -1,0 +1,239 @@
+"""The public planner: ``Planner(cfg).plan(observation) -> PlanResult``.
+
+One call runs steps 2-6 of the paper's loop (section 3): predict the obstacles (10)-(14), update the
+occupancy grid (15) from the scan, gather the risk data (16)-(18), solve the Risk-Aware MPC (26)-(33)
+and return the first control (34). It never imports the simulator or matplotlib.
+
+Failure is explicit: if a solve fails (not converged, infeasible, non-finite, or raised) the planner retries
+once from a reset warm start; if that fails too it applies a safe braking command (v_cmd = 0 or v_min,
+w_cmd -> 0 within the angular-acceleration limit) and reports ``PlanStatus.FALLBACK``. With
+``solver.strict = True`` it raises ``PlanningError`` instead.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from riskmpc.config import PlannerConfig
+from riskmpc.mapping.occupancy import OccupancyGridMap
+from riskmpc.planning.problem import ProblemData, aggregate_risk, evaluate_costs
+from riskmpc.planning.solvers import (
+    Guess,
+    SolveOutput,
+    Solver,
+    clip_controls,
+    cold_guess,
+    make_solver,
+    shifted_guess,
+)
+from riskmpc.prediction.base import Predictor
+from riskmpc.prediction.cv import ConstantVelocityPredictor, StaticPredictor
+from riskmpc.types import Control, FloatArray, Observation, PlanResult, PlanStatus, Prediction
+
+__all__ = ["Planner", "PlanningError", "make_predictor", "static_points"]
+
+
+class PlanningError(RuntimeError):
+    """Raised in strict mode when no valid plan could be found."""
+
+
+def make_predictor(cfg: PlannerConfig) -> Predictor:
+    """The predictor named by ``cfg.predictor.type``."""
+    pc = cfg.predictor
+    if pc.type == "cv":
+        return ConstantVelocityPredictor(pc.accel_noise, pc.position_noise, pc.initial_speed_std, pc.max_history)
+    if pc.type == "none":
+        return StaticPredictor(pc.position_noise)
+    if pc.type == "neural":
+        from riskmpc.prediction.neural.predictor import NeuralPredictor
+
+        if pc.model is None:
+            return NeuralPredictor.shipped("planner")
+        return NeuralPredictor.from_checkpoint(pc.model)
+    raise ValueError(f"planner.predictor.type must be 'cv', 'none' or 'neural', got {pc.type!r}")
+
+
+def static_points(
+    probabilities: FloatArray,
+    origin: tuple[float, float],
+    resolution: float,
+    center: FloatArray,
+    *,
+    radius: float,
+    max_points: int,
+    spacing: float,
+    threshold: float,
+) -> FloatArray:
+    """Occupied cells (p > threshold) within ``radius`` of ``center``, nearest first, thinned so that no two
+    are closer than ``spacing`` (greedy), at most ``max_points``; returns their centres (M, 2)."""
+    if max_points == 0:
+        return np.zeros((0, 2))
+    iy, ix = np.nonzero(probabilities > threshold)
+    if iy.size == 0:
+        return np.zeros((0, 2))
+    pts = np.column_stack([origin[0] + (ix + 0.5) * resolution, origin[1] + (iy + 0.5) * resolution])
+    d = np.hypot(pts[:, 0] - center[0], pts[:, 1] - center[1])
+    keep = d <= radius
+    pts, d = pts[keep], d[keep]
+    order = np.argsort(d, kind="stable")
+    chosen: list[FloatArray] = []
+    for k in order:
+        p = pts[k]
+        if all(np.hypot(*(p - c)) >= spacing for c in chosen):
+            chosen.append(p)
+            if len(chosen) >= max_points:
+                break
+    return np.array(chosen).reshape(-1, 2)
+
+
+class Planner:
+    """Risk-Aware MPC planner. ``predictor`` and ``solver`` default to those named in ``cfg``."""
+
+    def __init__(self, cfg: PlannerConfig, predictor: Predictor | None = None, solver: Solver | None = None) -> None:
+        if not isinstance(cfg, PlannerConfig):
+            raise ValueError(f"Planner needs a PlannerConfig (e.g. load_config(...).planner), got {type(cfg).__name__}")
+        self.cfg = cfg
+        self.predictor = predictor if predictor is not None else make_predictor(cfg)
+        self.solver = solver if solver is not None else make_solver(cfg)
+        self.grid = OccupancyGridMap(cfg.grid)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the warm start, the previous control and the occupancy grid (a new episode)."""
+        self._prev: SolveOutput | None = None
+        self._u_prev = np.zeros(2)
+        self.grid.reset()
+
+    # ------------------------------------------------------------------ helpers
+    def _reference_heading(self, obs: Observation) -> float:
+        if obs.goal_heading is not None:
+            return obs.goal_heading
+        gx, gy = obs.goal
+        dx, dy = gx - obs.robot.x, gy - obs.robot.y
+        if math.hypot(dx, dy) < 1e-9:
+            return obs.robot.heading
+        return math.atan2(dy, dx)
+
+    def _brake(self, x0: FloatArray) -> tuple[FloatArray, FloatArray]:
+        cfg = self.cfg
+        v_brake = 0.0 if cfg.v_min <= 0.0 <= cfg.v_max else cfg.v_min
+        u = np.zeros((cfg.prediction_horizon, 2))
+        u[:, 0] = v_brake
+        return clip_controls(u, x0, cfg)
+
+    def _problem(self, obs: Observation, prediction: Prediction) -> ProblemData:
+        cfg = self.cfg
+        x0 = obs.robot.as_array()
+        grid = self.grid.as_grid()
+        reach = max(abs(obs.robot.v), cfg.v_max, abs(cfg.v_min)) * cfg.prediction_horizon * cfg.dt
+        pts = static_points(
+            grid.probabilities, grid.origin, grid.resolution, x0[:2],
+            radius=reach + cfg.robot_radius + cfg.risk.d_margin + 1.0,
+            max_points=cfg.risk.static_points, spacing=cfg.risk.static_point_spacing,
+            threshold=cfg.risk.occupied_threshold,
+        )
+        return ProblemData(
+            x0=x0,
+            u_prev=self._u_prev.copy(),
+            goal=np.asarray(obs.goal, dtype=float),
+            psi_ref=self._reference_heading(obs),
+            obs_mean=np.asarray(prediction.mean),
+            obs_cov=np.asarray(prediction.cov),
+            obs_radius=np.asarray(prediction.radii),
+            static_xy=pts,
+            static_radius=np.full(pts.shape[0], grid.resolution * math.sqrt(0.5)),
+            occupancy=grid,
+        )
+
+    # ------------------------------------------------------------------ main entry
+    def plan(self, obs: Observation) -> PlanResult:
+        """Plan from one observation; returns the control to apply now and how it was obtained."""
+        if not isinstance(obs, Observation):
+            raise ValueError(f"Planner.plan needs an Observation, got {type(obs).__name__}")
+        cfg = self.cfg
+        t_start = time.perf_counter()
+        t0 = time.perf_counter()
+        prediction = self.predictor.predict(list(obs.tracks), cfg.prediction_horizon, cfg.dt, now=obs.time)
+        predict_ms = (time.perf_counter() - t0) * 1e3
+
+        t0 = time.perf_counter()
+        if obs.occupancy is not None:
+            self.grid = OccupancyGridMap.from_grid(obs.occupancy, cfg.grid)
+        if obs.scan is not None:
+            self.grid.update(obs.scan)
+        data = self._problem(obs, prediction)
+        map_ms = (time.perf_counter() - t0) * 1e3
+
+        attempts: list[dict[str, Any]] = []
+        status = PlanStatus.SOLVED
+        out: SolveOutput | None = None
+        guesses: list[tuple[str, Guess]] = []
+        if self._prev is not None:
+            guesses.append(("warm", shifted_guess(self._prev, data, cfg)))
+        guesses.append(("reset", cold_guess(data, cfg)))
+        solve_ms = 0.0
+        for label, guess in guesses:
+            try:
+                res = self.solver.solve(data, guess)
+            except Exception as exc:  # a solver must never crash the loop
+                if cfg.solver.strict:
+                    raise PlanningError(f"solver {getattr(self.solver, 'name', '?')} raised: {exc}") from exc
+                res = SolveOutput(False, guess.states, guess.controls, f"raised {type(exc).__name__}: {exc}")
+            solve_ms += res.solve_ms
+            valid = res.success and bool(np.all(np.isfinite(res.controls)) and np.all(np.isfinite(res.states)))
+            attempts.append({"start": label, "message": res.message, "iterations": res.iterations,
+                             "ok": valid, "solve_ms": res.solve_ms})
+            if valid:
+                out = res
+                if label == "reset" and self._prev is not None:
+                    status = PlanStatus.RECOVERED
+                break
+
+        if out is None:
+            if cfg.solver.strict:
+                raise PlanningError(f"no valid plan: {attempts}")
+            controls, states = self._brake(data.x0)
+            status = PlanStatus.FALLBACK
+            self._prev = None
+        else:
+            # keep the plan inside the limits even if the solver returned a slightly infeasible iterate
+            controls, states = clip_controls(out.controls, data.x0, cfg)
+            if out.time_limited:
+                status = PlanStatus.TIME_LIMIT
+            elif out.max_slack > 1e-3 and status is PlanStatus.SOLVED:
+                status = PlanStatus.RELAXED
+            self._prev = out
+
+        terms = {k: float(v[0]) for k, v in evaluate_costs(states[None], controls[None], data, cfg).items()}
+        risk_steps = aggregate_risk(states[None], data, cfg)[0]
+        u0 = controls[0]
+        self._u_prev = u0.copy()
+        total_ms = (time.perf_counter() - t_start) * 1e3
+        diagnostics = {
+            "predict_ms": predict_ms,
+            "map_ms": map_ms,
+            "solve_ms": solve_ms,
+            "total_ms": total_ms,
+            "attempts": attempts,
+            "iterations": sum(a["iterations"] for a in attempts),
+            "risk": float(risk_steps[0]) if risk_steps.size else 0.0,
+            "risk_per_step": risk_steps,
+            "max_slack": 0.0 if out is None else out.max_slack,
+            "psi_ref": data.psi_ref,
+            "static_points": data.static_xy,
+            "solver": getattr(self.solver, "name", type(self.solver).__name__),
+            "predictor": getattr(self.predictor, "name", type(self.predictor).__name__),
+        }
+        return PlanResult(
+            control=Control(v=float(u0[0]), w=float(u0[1])),
+            status=status,
+            states=states,
+            controls=controls,
+            prediction=prediction,
+            cost_terms=terms,
+            diagnostics=diagnostics,
+        )

@@ -1,0 +1,194 @@
+"""The numerical data of one MPC problem (33) and the cost terms of (26)-(27), shared by both solvers.
+
+Each cost term is a small object with a name (like the critics of Nav2's MPPI controller). ``evaluate``
+gives the exact per-term costs of a batch of trajectories with NumPy; ``symbolic`` builds the same
+expression in CasADi (exact or smooth, see ``riskmpc.planning.risk``). A test checks that both agree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from riskmpc.config import PlannerConfig
+from riskmpc.planning import risk as rk
+from riskmpc.types import FloatArray, OccupancyGrid
+
+__all__ = ["COST_TERMS", "ProblemData", "evaluate_costs", "map_risk_exact", "safety_violation"]
+
+
+@dataclass(frozen=True)
+class ProblemData:
+    """Everything numeric that one solve needs, at planning time k.
+
+    x0 (5,) state x_k; u_prev (2,) the control applied at k-1 (for Delta u of (26)); goal (2,) and psi_ref
+    the reference (5); obs_mean (J, N, 2), obs_cov (J, N, 2, 2), obs_radius (J,) the predicted obstacles
+    (32); static_xy (M, 2), static_radius (M,) static obstacle points taken from the occupancy grid;
+    occupancy the grid p_k(c) of the map term (27), or None."""
+
+    x0: FloatArray
+    u_prev: FloatArray
+    goal: FloatArray
+    psi_ref: float
+    obs_mean: FloatArray
+    obs_cov: FloatArray
+    obs_radius: FloatArray
+    static_xy: FloatArray
+    static_radius: FloatArray
+    occupancy: OccupancyGrid | None = None
+
+    @property
+    def num_obstacles(self) -> int:
+        return int(self.obs_mean.shape[0])
+
+    @property
+    def num_static(self) -> int:
+        return int(self.static_xy.shape[0])
+
+    @property
+    def sqrt_lambda(self) -> FloatArray:
+        """sqrt(lambda_max(Sigma)) per obstacle and step, (J, N)."""
+        return np.sqrt(np.maximum(rk.lambda_max_2x2(self.obs_cov), 0.0))
+
+
+COST_TERMS = ("tracking", "control", "smoothness", "terminal", "risk", "map", "safety")
+
+
+def _occupancy_at_cells(grid: OccupancyGrid | None, px: FloatArray, py: FloatArray, prior: float) -> tuple[
+    FloatArray, FloatArray, FloatArray
+]:
+    """Occupancy p_k(c(p)) and the centre of cell c(p) for points (...); outside the grid: the prior, and
+    the point itself as 'centre'."""
+    if grid is None:
+        return np.full(np.shape(px), prior), np.asarray(px, float), np.asarray(py, float)
+    res = grid.resolution
+    ox, oy = grid.origin
+    ny, nx = grid.shape
+    ix = np.floor((px - ox) / res).astype(int)
+    iy = np.floor((py - oy) / res).astype(int)
+    inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+    ixc = np.clip(ix, 0, nx - 1)
+    iyc = np.clip(iy, 0, ny - 1)
+    occ = np.where(inside, grid.probabilities[iyc, ixc], prior)
+    cx = np.where(inside, ox + (ixc + 0.5) * res, px)
+    cy = np.where(inside, oy + (iyc + 0.5) * res, py)
+    return occ, cx, cy
+
+
+def map_risk_exact(
+    px: FloatArray, py: FloatArray, data: ProblemData, cfg: PlannerConfig
+) -> FloatArray:
+    """R_k(c(p)) of (16)-(18) at points (...): occupancy of the cell containing p, and D, U at that cell's
+    centre, summed over all obstacles and horizon steps."""
+    r = cfg.risk
+    occ, cx, cy = _occupancy_at_cells(data.occupancy, px, py, cfg.grid.prior)
+    total = r.alpha * occ
+    if data.num_obstacles:
+        mx = data.obs_mean[..., 0].reshape(-1)
+        my = data.obs_mean[..., 1].reshape(-1)
+        lam = rk.lambda_max_2x2(data.obs_cov).reshape(-1)
+        flat_x = np.reshape(cx, (-1, 1))
+        flat_y = np.reshape(cy, (-1, 1))
+        g = rk.map_gaussian_risk(
+            rk.NumpyOps, flat_x, flat_y, mx[None, :], my[None, :], lam[None, :],
+            beta=r.beta, gamma=r.gamma, sigma_d=r.sigma_d, sigma_u=r.sigma_u,
+        )
+        total = total + g.sum(axis=1).reshape(np.shape(px))
+    return total
+
+
+def obstacle_risk_exact(states: FloatArray, data: ProblemData, cfg: PlannerConfig) -> FloatArray:
+    """Sum over obstacles j of C^(j)_{k+i}, eq. (23)-(25), for states (B, N+1, 5) -> (B, N) (steps i = 1..N)."""
+    b, n1, _ = states.shape
+    if data.num_obstacles == 0:
+        return np.zeros((b, n1 - 1))
+    r = cfg.risk
+    px = states[:, 1:, 0][:, :, None]  # (B, N, 1)
+    py = states[:, 1:, 1][:, :, None]
+    mu = np.transpose(data.obs_mean, (1, 0, 2))  # (N, J, 2)
+    dx = px - mu[None, :, :, 0]
+    dy = py - mu[None, :, :, 1]
+    sl = data.sqrt_lambda.T[None]  # (1, N, J)
+    ds = rk.safe_distance(cfg.robot_radius, data.obs_radius, r.d_margin)[None, None, :]
+    c = rk.collision_risk(
+        rk.NumpyOps, dx, dy, sl, ds, k_sigma=r.k_sigma, epsilon=r.epsilon, c_max=r.c_max,
+        influence_distance=r.influence_distance, smooth=False,
+    )
+    return c.sum(axis=2)
+
+
+def safety_violation(states: FloatArray, data: ProblemData, cfg: PlannerConfig) -> FloatArray:
+    """Per-step slack s_i = max(0, max_j -g_ij) >= 0 of the safety constraints (29)/(30) over moving obstacles
+    and static points, for states (B, N+1, 5) -> (B, N). Zero when ``risk.constraint == "none"``."""
+    b, n1, _ = states.shape
+    out = np.zeros((b, n1 - 1))
+    r = cfg.risk
+    if r.constraint == "none":
+        return out
+    px = states[:, 1:, 0][:, :, None]
+    py = states[:, 1:, 1][:, :, None]
+    if data.num_obstacles:
+        mu = np.transpose(data.obs_mean, (1, 0, 2))
+        cov = np.transpose(data.obs_cov, (1, 0, 2, 3))  # (N, J, 2, 2)
+        g = rk.safety_margin(
+            rk.NumpyOps, px - mu[None, :, :, 0], py - mu[None, :, :, 1],
+            cov[None, :, :, 0, 0], 0.5 * (cov[None, :, :, 0, 1] + cov[None, :, :, 1, 0]), cov[None, :, :, 1, 1],
+            data.sqrt_lambda.T[None], rk.safe_distance(cfg.robot_radius, data.obs_radius, r.d_margin)[None, None, :],
+            mode=r.constraint, k_sigma=r.k_sigma, kappa=rk.chance_quantile(r.chance_epsilon), smooth=False,
+        )
+        out = np.maximum(out, np.max(-g, axis=2))
+    if data.num_static:
+        dx = px - data.static_xy[None, None, :, 0]
+        dy = py - data.static_xy[None, None, :, 1]
+        g = rk.distance(rk.NumpyOps, dx, dy, False) - rk.safe_distance(
+            cfg.robot_radius, data.static_radius, r.d_margin
+        )[None, None, :]
+        out = np.maximum(out, np.max(-g, axis=2))
+    return out
+
+
+def evaluate_costs(states: FloatArray, controls: FloatArray, data: ProblemData, cfg: PlannerConfig) -> dict[
+    str, FloatArray
+]:
+    """Exact per-term costs of (26)-(27) for a batch: states (B, N+1, 5), controls (B, N, 2) -> name -> (B,).
+
+    tracking  = sum_{i=1..N} e_i^T Q e_i (7); control = sum_{i=0..N-1} u_i^T R u_i;
+    smoothness = sum_i Delta u_i^T S Delta u_i with Delta u_0 = u_0 - u_{k-1}; terminal = e_N^T P e_N;
+    risk = w_r sum_i sum_j C^(j)_{k+i} (23)-(25); map = w_r rho sum_i R_k(c(p_i)) (27);
+    safety = slack_weight * sum_i s_i, the exact penalty of the safety constraints (29)/(30)."""
+    w = cfg.weights
+    q = np.asarray(w.Q)
+    p_term = np.asarray(w.P)
+    x = states[:, 1:, :]
+    ex = x[..., 0] - data.goal[0]
+    ey = x[..., 1] - data.goal[1]
+    epsi2 = rk.heading_error_sq(rk.NumpyOps, x[..., 2], data.psi_ref, smooth=False)
+    stage = q[0] * ex**2 + q[1] * ey**2 + q[2] * epsi2
+    terminal = p_term[0] * ex[:, -1] ** 2 + p_term[1] * ey[:, -1] ** 2 + p_term[2] * epsi2[:, -1]
+    r_w = np.asarray(w.R)
+    s_w = np.asarray(w.S)
+    du = np.diff(np.concatenate([np.broadcast_to(data.u_prev, controls[:, :1].shape), controls], axis=1), axis=1)
+    out = {
+        "tracking": stage.sum(axis=1),
+        "control": (controls**2 @ r_w).sum(axis=1),
+        "smoothness": (du**2 @ s_w).sum(axis=1),
+        "terminal": terminal,
+        "risk": w.risk * obstacle_risk_exact(states, data, cfg).sum(axis=1),
+        "map": w.risk * w.map * map_risk_exact(x[..., 0], x[..., 1], data, cfg).sum(axis=1),
+        "safety": cfg.risk.slack_weight * safety_violation(states, data, cfg).sum(axis=1),
+    }
+    return out
+
+
+def aggregate_risk(states: FloatArray, data: ProblemData, cfg: PlannerConfig) -> FloatArray:
+    """C^risk_{k+i} of (27) per step: (B, N+1, 5) -> (B, N)."""
+    x = states[:, 1:, :]
+    return obstacle_risk_exact(states, data, cfg) + cfg.weights.map * map_risk_exact(x[..., 0], x[..., 1], data, cfg)
+
+
+def as_batch(states: Any, controls: Any) -> tuple[FloatArray, FloatArray]:
+    s = np.asarray(states, dtype=float)
+    u = np.asarray(controls, dtype=float)
+    return (s[None] if s.ndim == 2 else s), (u[None] if u.ndim == 2 else u)
