@@ -1,0 +1,164 @@
+"""Occupancy grid: the log-odds update of eq. (15) with the inverse sensor model."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from riskmpc.config import GridConfig
+from riskmpc.mapping.occupancy import OccupancyGridMap, logit
+from riskmpc.types import OccupancyGrid, RangeScan
+
+
+def scan(ranges: list[float], angles: list[float], pose=(0.55, 0.55, 0.0), max_range: float = 3.0) -> RangeScan:  # type: ignore[no-untyped-def]
+    return RangeScan(angles=np.array(angles), ranges=np.array(ranges), max_range=max_range, pose=np.array(pose))
+
+
+def grid(**kw: float) -> OccupancyGridMap:
+    return OccupancyGridMap(GridConfig(origin=(0.0, 0.0), size=(4.0, 2.0), resolution=0.1, **kw))
+
+
+def test_geometry() -> None:
+    m = grid()
+    assert m.shape == (20, 40)
+    xs, ys = m.cell_centers()
+    assert xs[0] == pytest.approx(0.05) and ys[-1] == pytest.approx(1.95)
+    iy, ix, inside = m.cell_index(np.array([[0.05, 0.05], [3.99, 1.99], [-0.01, 1.0], [4.0, 0.5]]))
+    np.testing.assert_array_equal(iy, [0, 19, 10, 5])
+    np.testing.assert_array_equal(ix, [0, 39, 0, 39])
+    np.testing.assert_array_equal(inside, [True, True, False, False])
+    assert OccupancyGridMap(GridConfig(size=(20.0, 20.0), resolution=0.2)).shape == (100, 100)
+
+
+def test_one_hit_from_prior_half_gives_logit_p_hit() -> None:
+    m = grid()
+    # robot in cell (5, 5), beam along +x hits at 1.0 m -> point (1.55, 0.55), cell (5, 15)
+    m.update(scan([1.0], [0.0]))
+    l = m.log_odds
+    assert l[5, 15] == pytest.approx(logit(0.7))
+    np.testing.assert_allclose(l[5, 5:15], logit(0.35))  # crossed cells, robot's own cell included
+    assert l[5, 16] == 0.0 and l[6, 10] == 0.0 and l[4, 10] == 0.0
+    assert np.count_nonzero(l) == 11
+    p = m.probabilities()
+    assert p[5, 15] == pytest.approx(0.7) and p[5, 10] == pytest.approx(0.35) and p[0, 0] == 0.5
+    assert m.lookup([1.55, 0.55]) == pytest.approx(0.7)
+
+
+def test_non_half_prior_follows_eq_15() -> None:
+    m = grid(prior=0.3)
+    assert m.log_odds[0, 0] == pytest.approx(logit(0.3))
+    s = scan([1.0], [0.0])
+    m.update(s)
+    assert m.log_odds[5, 15] == pytest.approx(logit(0.7))  # l0 + logit(p_hit) - l0
+    m.update(s)
+    assert m.log_odds[5, 15] == pytest.approx(2 * logit(0.7) - logit(0.3))
+    assert m.log_odds[5, 10] == pytest.approx(2 * logit(0.35) - logit(0.3))
+    m.reset()
+    np.testing.assert_allclose(m.log_odds, logit(0.3))
+
+
+def test_reading_at_max_range_marks_no_hit() -> None:
+    m = grid()
+    m.update(scan([3.0, 5.0], [0.0, math.pi / 2]))
+    l = m.log_odds
+    assert np.all(l <= 0.0)
+    np.testing.assert_allclose(l[5, 5:36], logit(0.35))  # 3 m along +x ends at x = 3.55: cells 5 .. 35
+    assert l[5, 36] == 0.0
+    np.testing.assert_allclose(l[5:20, 5], logit(0.35))  # clipped at max_range 3 m, beyond the grid top
+
+
+def test_hit_wins_and_each_cell_updates_once_per_scan() -> None:
+    m = grid()
+    # 50 beams along +x, all crossing the same cells; one short beam hits a cell the others cross
+    angles = [0.0] * 50 + [0.0]
+    ranges = [2.0] * 50 + [0.5]
+    m.update(scan(ranges, angles))
+    l = m.log_odds
+    assert l[5, 10] == pytest.approx(logit(0.7))  # hit at x = 1.05 -> ix 10
+    assert l[5, 12] == pytest.approx(logit(0.35))  # crossed 50 times, updated once
+    assert l[5, 25] == pytest.approx(logit(0.7))  # the 50 long beams' common hit cell
+
+
+def test_rays_sampled_at_half_resolution_cover_diagonals() -> None:
+    m = grid()
+    m.update(scan([1.2], [math.pi / 4]))
+    l = m.log_odds
+    free = np.argwhere(l < 0)
+    # every cell the diagonal passes through by its centre is free, including the diagonal (iy == ix)
+    assert all([k, k] in free.tolist() for k in range(5, 13))
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    hits=st.lists(st.booleans(), min_size=1, max_size=40),
+    p_hit=st.floats(0.51, 0.99),
+    p_free=st.floats(0.01, 0.49),
+)
+def test_log_odds_monotone_in_hits_and_clamped(hits: list[bool], p_hit: float, p_free: float) -> None:
+    m = grid(p_hit=p_hit, p_free=p_free, l_min=-3.0, l_max=2.5)
+    hit_scan = scan([1.0], [0.0])
+    free_scan = scan([2.0], [0.0])
+    prev_hit = m.log_odds[5, 15]
+    for h in hits:
+        m.update(hit_scan if h else free_scan)
+        now = m.log_odds[5, 15]
+        if h:
+            assert now >= prev_hit
+        else:
+            assert now <= prev_hit
+        prev_hit = now
+        assert -3.0 <= m.log_odds.min() and m.log_odds.max() <= 2.5
+    n_hits = sum(hits)
+    if all(hits):
+        assert m.log_odds[5, 15] == pytest.approx(min(n_hits * logit(p_hit), 2.5))
+
+
+def test_many_hits_saturate_at_l_max_and_frees_at_l_min() -> None:
+    m = grid()
+    for _ in range(30):
+        m.update(scan([1.0], [0.0]))
+    assert m.log_odds[5, 15] == 4.0 and m.log_odds[5, 10] == -4.0
+    assert m.probabilities()[5, 15] == pytest.approx(1 / (1 + math.exp(-4.0)))
+
+
+def test_outside_points_read_the_prior_and_outside_beams_are_ignored() -> None:
+    m = grid(prior=0.4)
+    m.update(scan([1.0], [math.pi], pose=(0.05, 0.05, 0.0)))  # beam leaves the grid towards -x
+    assert m.lookup([[-0.5, 0.05]])[0] == pytest.approx(0.4)
+    assert m.lookup(np.array([[10.0, 10.0], [0.05, 0.05]])).tolist() == pytest.approx([0.4, 0.35])
+    m.update(scan([1.0], [0.0], pose=(-5.0, -5.0, 0.0)))  # robot and beam entirely outside
+    assert np.count_nonzero(m.log_odds != logit(0.4)) == 1
+
+
+def test_as_grid_and_from_grid_round_trip() -> None:
+    m = grid()
+    m.update(scan([1.0, 0.7], [0.0, 1.0]))
+    g = m.as_grid()
+    assert isinstance(g, OccupancyGrid) and g.shape == m.shape and g.resolution == 0.1
+    back = OccupancyGridMap.from_grid(g, m.cfg)
+    np.testing.assert_allclose(back.log_odds, m.log_odds, atol=1e-9)
+    ext = OccupancyGrid(probabilities=np.array([[0.0, 1.0, 0.5]]), origin=(1.0, 2.0), resolution=0.5)
+    seeded = OccupancyGridMap.from_grid(ext)
+    assert seeded.shape == (1, 3) and seeded.origin == (1.0, 2.0)
+    np.testing.assert_allclose(seeded.log_odds, [[-4.0, 4.0, 0.0]])  # clamped to [l_min, l_max]
+    assert seeded.lookup([1.7, 2.2]) == pytest.approx(1 / (1 + math.exp(-4.0)))
+
+
+def test_occupancy_rejects_bad_input() -> None:
+    m = grid()
+    with pytest.raises(ValueError, match="scan"):
+        m.update("scan")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="points"):
+        m.lookup([1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="points"):
+        m.cell_index([np.nan, 0.0])
+    with pytest.raises(ValueError, match="cfg"):
+        OccupancyGridMap({"resolution": 0.1})  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="prior"):
+        OccupancyGridMap(GridConfig(prior=0.99, l_max=2.0))
+    with pytest.raises(ValueError, match="grid"):
+        OccupancyGridMap.from_grid(np.zeros((3, 3)))  # type: ignore[arg-type]
