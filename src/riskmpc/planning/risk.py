@@ -31,7 +31,7 @@ import casadi as ca
 import numpy as np
 from scipy.stats import norm
 
-from riskmpc.types import FloatArray
+from riskmpc.mapping.risk_map import lambda_max_2x2
 
 __all__ = [
     "CasadiOps",
@@ -88,13 +88,6 @@ def chance_quantile(epsilon: float) -> float:
     if not 0 < epsilon < 0.5:
         raise ValueError(f"chance epsilon must lie in (0, 0.5), got {epsilon!r}")
     return float(norm.ppf(1.0 - epsilon))
-
-
-def lambda_max_2x2(cov: FloatArray) -> FloatArray:
-    """Largest eigenvalue of symmetric 2x2 matrices (..., 2, 2), closed form: tr/2 + sqrt(((a-d)/2)^2 + b^2)."""
-    c = np.asarray(cov, dtype=float)
-    a, b, d = c[..., 0, 0], 0.5 * (c[..., 0, 1] + c[..., 1, 0]), c[..., 1, 1]
-    return 0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b**2)
 
 
 def safe_distance(robot_radius: float, obstacle_radius: Any, d_margin: float) -> Any:

@@ -21,6 +21,7 @@ from typing import Any, Protocol
 
 import casadi as ca
 import numpy as np
+from scipy.ndimage import gaussian_filter
 
 from riskmpc.config import PlannerConfig
 from riskmpc.dynamics import UnicycleParams, step
@@ -100,7 +101,8 @@ class IpoptSolver:
         self.builds = 0
 
     # ------------------------------------------------------------------ build
-    def _build(self, grid_key: tuple[Any, ...]) -> None:
+    def _formulate(self, grid_key: tuple[Any, ...], smooth: bool) -> dict[str, Any]:
+        """Symbolic NLP: decision vector, parameters, the cost terms of (26)-(27), constraints (28)-(30)."""
         cfg, n, nc = self.cfg, self.n, self.nc
         jc, mc = self._obstacle_capacity, self._static_capacity
         r, w = cfg.risk, cfg.weights
@@ -128,6 +130,7 @@ class IpoptSolver:
         q, p_w, r_w, s_w = w.Q, w.P, w.R, w.S
         kappa = rk.chance_quantile(r.chance_epsilon)
         cost_terms: dict[str, Any] = {k: 0 for k in ("tracking", "control", "smoothness", "terminal", "risk", "map")}
+        safety_exact: Any = 0
         g: list[Any] = [X[:, 0] - x0]
         lbg: list[float] = [0.0] * 5
         ubg: list[float] = [0.0] * 5
@@ -150,7 +153,7 @@ class IpoptSolver:
             # stage costs at x_{i+1}
             xn = X[:, i + 1]
             ex, ey = xn[0] - goal[0], xn[1] - goal[1]
-            eps2 = rk.heading_error_sq(ops, xn[2], psi_ref, smooth=True)
+            eps2 = rk.heading_error_sq(ops, xn[2], psi_ref, smooth=smooth)
             cost_terms["tracking"] += q[0] * ex**2 + q[1] * ey**2 + q[2] * eps2
             cost_terms["control"] += r_w[0] * ui[0] ** 2 + r_w[1] * ui[1] ** 2
             du = ui - (u_prev if i == 0 else U[:, i - 1])
@@ -158,6 +161,7 @@ class IpoptSolver:
             if i == n - 1:
                 cost_terms["terminal"] = p_w[0] * ex**2 + p_w[1] * ey**2 + p_w[2] * eps2
             risk_i = 0
+            margins_i: list[Any] = []
             map_i = r.alpha * occ_fun(ca.vertcat(xn[0], xn[1]), occ)
             for j in range(jc):
                 base = 6 * i
@@ -168,9 +172,8 @@ class IpoptSolver:
                 dx, dy = xn[0] - mx, xn[1] - my
                 risk_i += mask * rk.collision_risk(
                     ops, dx, dy, sl, ds, k_sigma=r.k_sigma, epsilon=r.epsilon, c_max=r.c_max,
-                    influence_distance=r.influence_distance, smooth=True,
+                    influence_distance=r.influence_distance, smooth=smooth,
                 )
-                lam = sl**2
                 for ii in range(n):  # D and U sum over every predicted step of every obstacle (17)-(18)
                     b2 = 6 * ii
                     map_i += mask * rk.map_gaussian_risk(
@@ -180,24 +183,38 @@ class IpoptSolver:
                 if use_slack:
                     gm = rk.safety_margin(
                         ops, dx, dy, ca_, cb_, cd_, sl, ds, mode=r.constraint, k_sigma=r.k_sigma, kappa=kappa,
-                        smooth=True,
+                        smooth=smooth,
                     )
+                    margins_i.append(mask * gm + (1 - mask) * 1e6)
                     g.append(mask * gm + S[i])
                     lbg.append(0.0)
                     ubg.append(math.inf)
-                del lam
             if use_slack:
                 for m in range(mc):
                     dsm = rk.safe_distance(cfg.robot_radius, st[2, m], r.d_margin)
-                    gm = rk.distance(ops, xn[0] - st[0, m], xn[1] - st[1, m], True) - dsm
+                    gm = rk.distance(ops, xn[0] - st[0, m], xn[1] - st[1, m], smooth) - dsm
+                    margins_i.append(st[3, m] * gm + (1 - st[3, m]) * 1e6)
                     g.append(st[3, m] * gm + S[i])
                     lbg.append(0.0)
                     ubg.append(math.inf)
             cost_terms["risk"] += w.risk * risk_i
             cost_terms["map"] += w.risk * w.map * map_i
-        slack_cost = r.slack_weight * ca.sum1(S) if use_slack else 0
-        total = sum(cost_terms.values()) + slack_cost
+            if margins_i:  # the exact penalty max(0, -min_j g_ij) that the slack S_i takes at the optimum
+                worst = margins_i[0]
+                for gm_ in margins_i[1:]:
+                    worst = ca.fmin(worst, gm_)
+                safety_exact += r.slack_weight * ca.fmax(0, -worst)
         z = ca.vertcat(ca.vec(X), ca.vec(Uc), S)
+        return {"z": z, "params": params, "terms": cost_terms, "g": g, "lbg": lbg, "ubg": ubg, "S": S,
+                "safety": safety_exact, "use_slack": use_slack}
+
+    def _build(self, grid_key: tuple[Any, ...]) -> None:
+        cfg, n, nc = self.cfg, self.n, self.nc
+        f = self._formulate(grid_key, smooth=True)
+        z, params, cost_terms, g, lbg, ubg, S = (f[k] for k in ("z", "params", "terms", "g", "lbg", "ubg", "S"))
+        use_slack = f["use_slack"]
+        slack_cost = cfg.risk.slack_weight * ca.sum1(S) if use_slack else 0
+        total = sum(cost_terms.values()) + slack_cost
         nlp = {"x": z, "p": params, "f": total, "g": ca.vertcat(*g)}
         opts = {
             "ipopt.print_level": 0,
@@ -216,7 +233,8 @@ class IpoptSolver:
             "error_on_fail": False,
         }
         self._solver = ca.nlpsol("riskmpc", "ipopt", nlp, opts)
-        self._cost_fun = ca.Function("costs", [z, params], [ca.vertcat(*cost_terms.values())])
+        self._cost_fun = ca.Function("costs", [z, params], [ca.vertcat(*cost_terms.values(), f["safety"])])
+        self._exact_cost_fun: Any = None
         nz = z.shape[0]
         lbx = -np.inf * np.ones(nz)
         ubx = np.inf * np.ones(nz)
@@ -235,7 +253,10 @@ class IpoptSolver:
         self._use_slack = use_slack
         self.builds += 1
 
-    def _grid(self, data: ProblemData) -> tuple[tuple[Any, ...], FloatArray]:
+    def _grid(self, data: ProblemData, smooth: bool = True) -> tuple[tuple[Any, ...], FloatArray]:
+        """Grid geometry and occupancy values for the interpolant. The smooth NLP gets the occupancy blurred
+        by a Gaussian of one cell (a bilinear interpolant of a raw grid has kinks at every cell border that
+        stall IPOPT); the exact variant gets the raw p_k(c)."""
         if data.occupancy is None:
             gc = self.cfg.grid
             nx = max(2, int(round(gc.size[0] / gc.resolution)))
@@ -243,11 +264,14 @@ class IpoptSolver:
             return (gc.origin[0], gc.origin[1], gc.resolution, ny, nx), np.full(nx * ny, gc.prior)
         og = data.occupancy
         ny, nx = og.shape
-        return (og.origin[0], og.origin[1], og.resolution, ny, nx), og.probabilities.ravel()
+        probs = og.probabilities
+        if smooth:
+            probs = gaussian_filter(probs, sigma=1.0, mode="nearest")
+        return (og.origin[0], og.origin[1], og.resolution, ny, nx), probs.ravel()
 
-    def parameters(self, data: ProblemData) -> tuple[FloatArray, tuple[Any, ...]]:
+    def parameters(self, data: ProblemData, smooth: bool = True) -> tuple[FloatArray, tuple[Any, ...]]:
         """The NLP parameter vector for ``data`` (building/rebuilding the NLP when needed)."""
-        key, occ = self._grid(data)
+        key, occ = self._grid(data, smooth)
         j, m = data.num_obstacles, data.num_static
         rebuild = self._solver is None or key != self._grid_key
         if j > self._obstacle_capacity:
@@ -320,11 +344,24 @@ class IpoptSolver:
             x[5 * (n + 1) + 2 * nc :] = np.concatenate([sl[1:], sl[-1:]])
         return g, x
 
-    def symbolic_costs(self, data: ProblemData, states: FloatArray, controls: FloatArray) -> dict[str, float]:
-        """The smooth CasADi cost terms evaluated at a given trajectory (for cross-checks)."""
-        p, _ = self.parameters(data)
-        vals = np.asarray(self._cost_fun(self.pack(states, controls), p)).ravel()
-        return dict(zip(("tracking", "control", "smoothness", "terminal", "risk", "map"), vals.tolist(), strict=True))
+    def symbolic_costs(
+        self, data: ProblemData, states: FloatArray, controls: FloatArray, smooth: bool = True
+    ) -> dict[str, float]:
+        """The CasADi cost terms (smooth: those IPOPT minimises; exact: the paper's piecewise forms) at a
+        given trajectory, by the same names as ``evaluate_costs``. For cross-checks and diagnostics."""
+        p, key = self.parameters(data, smooth)
+        if smooth:
+            fun = self._cost_fun
+        else:
+            if self._exact_cost_fun is None:
+                f = self._formulate(key, smooth=False)
+                self._exact_cost_fun = ca.Function(
+                    "costs_exact", [f["z"], f["params"]], [ca.vertcat(*f["terms"].values(), f["safety"])]
+                )
+            fun = self._exact_cost_fun
+        vals = np.asarray(fun(self.pack(states, controls), p)).ravel()
+        names = ("tracking", "control", "smoothness", "terminal", "risk", "map", "safety")
+        return dict(zip(names, vals.tolist(), strict=True))
 
     def solve(self, data: ProblemData, guess: Guess) -> SolveOutput:
         t0 = time.perf_counter()

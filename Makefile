@@ -1,0 +1,39 @@
+# Set-up and the two entry points of README.md. Works on a fresh machine with Python 3.11.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+# CPU build of PyTorch that these machines keep on disk; any other torch request downloads GB of CUDA wheels.
+TORCH  := torch==2.13.0
+
+.PHONY: setup setup-dev demo test test-fast lint clean
+
+$(VENV)/.base: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet $(TORCH)
+	$(PY) -m pip install --quiet -e .
+	touch $@
+
+$(VENV)/.dev: $(VENV)/.base
+	$(PY) -m pip install --quiet $(TORCH) -e ".[dev,bench]"
+	touch $@
+
+setup: $(VENV)/.base
+setup-dev: $(VENV)/.dev
+
+## The paper's experiment (section 4): FINAL METRICS, metrics.json, figures and animation in runs/paper
+demo: setup
+	$(VENV)/bin/riskmpc run paper --out runs/paper
+
+## The test suite (slow end-to-end tests included)
+test: setup-dev
+	$(VENV)/bin/pytest -q
+
+test-fast: setup-dev
+	$(VENV)/bin/pytest -q -m "not slow"
+
+lint: setup-dev
+	$(VENV)/bin/ruff check src tests
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

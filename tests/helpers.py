@@ -1,0 +1,48 @@
+"""Small builders shared by the tests (imported as ``from tests.helpers import ...``)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from riskmpc.config import PlannerConfig, planner_config
+from riskmpc.planning.problem import ProblemData
+from riskmpc.types import OccupancyGrid
+
+
+def problem(
+    cfg: PlannerConfig | None = None,
+    *,
+    obstacles: int = 2,
+    static: int = 2,
+    seed: int = 0,
+    occupancy: bool = True,
+) -> tuple[PlannerConfig, ProblemData]:
+    """A random but reproducible MPC problem near the origin of a 10 x 10 m grid."""
+    cfg = cfg or planner_config()
+    rng = np.random.default_rng(seed)
+    n = cfg.prediction_horizon
+    start = rng.uniform(2, 3, 2)
+    vel = rng.uniform(-0.5, 0.5, (obstacles, 1, 2))
+    steps = np.arange(1, n + 1)[None, :, None] * cfg.dt
+    mean = rng.uniform(3.5, 6.0, (obstacles, 1, 2)) + vel * steps
+    a = rng.uniform(0.01, 0.1, (obstacles, n))
+    d = rng.uniform(0.01, 0.1, (obstacles, n))
+    b = rng.uniform(-0.5, 0.5, (obstacles, n)) * np.sqrt(a * d)
+    cov = np.stack([np.stack([a, b], -1), np.stack([b, d], -1)], -2)
+    grid = None
+    if occupancy:
+        probs = rng.uniform(0.1, 0.9, (50, 50))
+        grid = OccupancyGrid(probabilities=probs, origin=(0.0, 0.0), resolution=0.2)
+    data = ProblemData(
+        x0=np.array([start[0], start[1], 0.3, 0.4, 0.1]),
+        u_prev=np.array([0.5, 0.0]),
+        goal=np.array([8.0, 8.0]),
+        psi_ref=np.pi / 4,
+        obs_mean=mean,
+        obs_cov=cov,
+        obs_radius=rng.uniform(0.2, 0.4, obstacles),
+        static_xy=rng.uniform(3.0, 5.0, (static, 2)),
+        static_radius=np.full(static, 0.14),
+        occupancy=grid,
+    )
+    return cfg, data

@@ -1,0 +1,78 @@
+import subprocess
+import sys
+
+import pytest
+
+from riskmpc.cli import main
+from riskmpc.config import ConfigError, builtin_scenarios, load_config
+
+
+def test_paper_scenario_has_the_papers_parameters():
+    cfg = load_config("paper")
+    w, p = cfg.world, cfg.planner
+    assert w.size == (20.0, 20.0) and w.dt == 0.15 and cfg.steps == 220
+    assert w.robot.initial_state == (1.4, 1.3, 0.0, 0.0, 0.0)
+    assert w.goal == (18.2, 18.0)
+    assert p.prediction_horizon == 12 and p.v_max == 1.25 and p.weights.risk == 17.5
+    assert len(w.moving_obstacles) >= 4 and len(w.static_obstacles) >= 2
+    kinds = {m.kind for m in w.moving_obstacles}
+    assert len(kinds - {"constant_velocity"}) >= 3
+
+
+def test_config_is_frozen():
+    cfg = load_config("paper")
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="frozen"):
+        cfg.planner.dt = 0.2  # type: ignore[misc]
+
+
+def test_builtin_listing():
+    assert "paper" in builtin_scenarios()
+
+
+def _write(tmp_path, text, name="s.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+BASE = "[world]\nsize = [10.0, 10.0]\ngoal = [8.0, 8.0]\n"
+
+
+def test_unknown_key_names_key_and_value(tmp_path):
+    p = _write(tmp_path, BASE + "[planner]\nhorizon = 5\n")
+    with pytest.raises(ConfigError, match=r"planner\.horizon: unknown key \(got 5\)"):
+        load_config(p)
+
+
+def test_wrong_type_and_contradiction(tmp_path):
+    with pytest.raises(ConfigError, match=r"planner\.v_max"):
+        load_config(_write(tmp_path, BASE + "[planner]\nv_max = 'fast'\n"))
+    with pytest.raises(ConfigError, match="world.dt .* and planner.dt .* must agree"):
+        load_config(_write(tmp_path, BASE + "[planner]\ndt = 0.1\n"))
+    with pytest.raises(ConfigError, match="goal .* lies outside the world"):
+        load_config(_write(tmp_path, "[world]\nsize = [10.0, 10.0]\ngoal = [18.0, 8.0]\n"))
+    with pytest.raises(ConfigError, match="not a valid TOML"):
+        load_config(_write(tmp_path, "[world\n"))
+    with pytest.raises(ConfigError, match="unknown scenario 'nope'"):
+        load_config("nope")
+
+
+def test_yaml_scenarios_work(tmp_path):
+    p = _write(tmp_path, "world:\n  size: [10.0, 10.0]\n  goal: [8.0, 8.0]\nsteps: 5\n", "s.yaml")
+    assert load_config(p).steps == 5
+
+
+def test_cli_bad_file_exits_nonzero_with_one_line(tmp_path):
+    p = _write(tmp_path, BASE + "[planner.weights]\nQQ = [1, 2, 3]\n")
+    r = subprocess.run([sys.executable, "-m", "riskmpc.cli", "run", str(p), "--no-animation"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln]
+    assert len(lines) == 1 and "planner.weights.QQ: unknown key (got [1, 2, 3])" in lines[0]
+
+
+def test_cli_scenarios(capsys):
+    assert main(["scenarios"]) == 0
+    assert "paper" in capsys.readouterr().out

@@ -1,0 +1,152 @@
+"""The public planner API, its failure handling and bad input."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from riskmpc import Observation, Planner, PlanStatus, RobotState, Track, load_config
+from riskmpc.config import ConfigError, planner_config
+from riskmpc.planning.planner import PlanningError
+from riskmpc.planning.solvers import SolveOutput
+
+
+def _obs(t=0.0, tracks=(), **kw):
+    robot = RobotState(x=1.0, y=1.0, heading=0.5, v=0.3, w=0.0)
+    return Observation(time=t, robot=robot, goal=(8.0, 8.0), tracks=list(tracks), **kw)
+
+
+def _track(tid, n, t_end, p_end=(4.0, 3.0), v=(-0.5, 0.2)):
+    times = t_end - np.arange(n)[::-1] * 0.15
+    pos = np.array(p_end) + np.outer(times - t_end, v)
+    return Track(id=tid, times=times, positions=pos, radius=0.3)
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return Planner(load_config("paper").planner)
+
+
+def test_public_api_as_documented(planner):
+    cfg = load_config("paper")
+    assert cfg.planner.dt == 0.15 and cfg.planner.prediction_horizon == 12
+    for name in ("v_max", "w_max", "robot_radius", "tau_v", "tau_w", "weights"):
+        assert hasattr(cfg.planner, name)
+    planner.reset()
+    result = planner.plan(_obs(tracks=[_track(7, 8, 0.0)]))
+    assert result.status in (PlanStatus.SOLVED, PlanStatus.RELAXED)
+    assert 0.0 <= result.control.v <= cfg.planner.v_max
+    assert abs(result.control.w) <= cfg.planner.w_max
+    assert result.states.shape == (13, 5) and result.controls.shape == (12, 2)
+    assert result.prediction.ids == (7,)
+    assert {"predict_ms", "map_ms", "solve_ms", "total_ms"} <= set(result.diagnostics)
+    assert set(result.cost_terms) == {"tracking", "control", "smoothness", "terminal", "risk", "map", "safety"}
+
+
+def test_tracks_of_any_length_appear_and_disappear(planner):
+    planner.reset()
+    seq = [
+        [],
+        [_track(1, 1, 0.15)],
+        [_track(1, 2, 0.30), _track(2, 5, 0.30)],
+        [_track(2, 6, 0.45)],
+        [_track(3, 20, 0.60), _track(2, 7, 0.60), _track(9, 1, 0.60)],
+    ]
+    for k, tracks in enumerate(seq):
+        result = planner.plan(_obs(t=0.15 * k, tracks=tracks))
+        assert result.status.ok
+        assert result.prediction.ids == tuple(t.id for t in tracks)
+
+
+def test_scan_and_occupancy_inputs(planner):
+    from riskmpc.types import OccupancyGrid, RangeScan
+
+    planner.reset()
+    angles = np.linspace(-np.pi, np.pi, 90, endpoint=False)
+    scan = RangeScan(angles=angles, ranges=np.full(90, 2.0), max_range=8.0, pose=[1.0, 1.0, 0.5])
+    r = planner.plan(_obs(scan=scan))
+    assert r.status.ok
+    assert r.diagnostics["static_points"].shape[0] > 0  # the ring of hits became static obstacles
+    probs = np.full((100, 100), 0.2)
+    probs[20:25, 20:25] = 0.95
+    grid = OccupancyGrid(probabilities=probs, origin=(0.0, 0.0), resolution=0.2)
+    r = planner.plan(_obs(t=0.15, occupancy=grid))
+    assert r.status.ok
+
+
+class _FailingSolver:
+    name = "failing"
+
+    def __init__(self, mode):
+        self.mode = mode
+        self.calls = 0
+
+    def solve(self, data, guess):
+        self.calls += 1
+        if self.mode == "raise":
+            raise RuntimeError("boom")
+        if self.mode == "nan":
+            return SolveOutput(True, np.full_like(guess.states, np.nan), np.full_like(guess.controls, np.nan), "nan")
+        if self.mode == "first-fails" and self.calls % 2 == 1:
+            return SolveOutput(False, guess.states, guess.controls, "infeasible")
+        return SolveOutput(True, guess.states, guess.controls, "ok")
+
+
+@pytest.mark.parametrize("mode", ["raise", "nan", "infeasible"])
+def test_failing_solver_falls_back_to_braking(mode):
+    cfg = planner_config()
+    solver = _FailingSolver(mode if mode != "infeasible" else "first-fails")
+    if mode == "infeasible":
+        solver.solve = lambda data, guess: SolveOutput(False, guess.states, guess.controls, "infeasible")  # type: ignore
+    planner = Planner(cfg, solver=solver)
+    obs = Observation(time=0.0, robot=RobotState(0, 0, 0, v=1.0, w=1.2), goal=(5, 5))
+    r = planner.plan(obs)
+    assert r.status is PlanStatus.FALLBACK
+    assert r.control.v == 0.0
+    # braking of w respects the angular acceleration limit: w_cmd within w -/+ tau_w * a_max
+    assert abs(r.control.w - 1.2) <= cfg.tau_w * cfg.angular_accel_max + 1e-9
+    assert len(r.diagnostics["attempts"]) == 1  # no warm start yet: one reset attempt
+
+
+def test_retry_from_reset_warm_start_recovers():
+    cfg = planner_config()
+    solver = _FailingSolver("first-fails")
+    planner = Planner(cfg, solver=solver)
+    obs = Observation(time=0.0, robot=RobotState(0, 0, 0), goal=(5, 5))
+    assert planner.plan(obs).status is PlanStatus.FALLBACK  # call 1 fails, no warm start to retry from
+    solver.calls = 1  # next call (warm) succeeds
+    assert planner.plan(obs).status is PlanStatus.SOLVED
+    r = planner.plan(obs)  # warm attempt fails, reset attempt succeeds
+    assert r.status is PlanStatus.RECOVERED
+    assert [a["start"] for a in r.diagnostics["attempts"]] == ["warm", "reset"]
+
+
+def test_strict_mode_raises():
+    cfg = planner_config(solver={"strict": True})
+    planner = Planner(cfg, solver=_FailingSolver("raise"))
+    with pytest.raises(PlanningError, match="boom"):
+        planner.plan(Observation(time=0.0, robot=RobotState(0, 0, 0), goal=(5, 5)))
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="RobotState.x must be finite"):
+        RobotState(x=float("nan"), y=0, heading=0)
+    with pytest.raises(ValueError, match="PlannerConfig"):
+        Planner({"dt": 0.1})  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match=r"planner: solver\.typo: unknown key \(got 3\)"):
+        planner_config(solver={"typo": 3})
+    with pytest.raises(ConfigError, match="v_min .* must be below v_max"):
+        planner_config(v_min=2.0, v_max=1.0)
+    with pytest.raises(ConfigError, match="dt .* must not exceed tau_v"):
+        planner_config(dt=0.5)
+
+
+def test_import_pulls_no_simulator_or_matplotlib():
+    code = (
+        "import sys; from riskmpc import load_config, Planner, Observation, RobotState, Track;"
+        "p = Planner(load_config('paper').planner);"
+        "bad = [m for m in sys.modules if m.startswith(('matplotlib', 'riskmpc.world.simulator', 'riskmpc.viz',"
+        " 'riskmpc.world.obstacles', 'riskmpc.world.sensor', 'riskmpc.data'))]; print(bad); assert not bad, bad"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -1,0 +1,138 @@
+"""Collision risk (21)-(25), chance constraint (30), cost terms (26)-(27) against hand-computed values."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from riskmpc.config import planner_config
+from riskmpc.mapping.risk_map import risk_map
+from riskmpc.planning import risk as rk
+from riskmpc.planning.problem import ProblemData, evaluate_costs, map_risk_exact, safety_violation
+from riskmpc.types import OccupancyGrid, Prediction
+
+NP = rk.NumpyOps
+
+
+def test_safe_distance_eq_22():
+    assert rk.safe_distance(0.3, 0.4, 0.1) == pytest.approx(0.8)
+
+
+def test_collision_risk_eq_23_24_25_by_hand():
+    kw = dict(k_sigma=2.0, epsilon=0.05, c_max=500.0, influence_distance=None, smooth=False)
+    # d = 5, sqrt(lambda) = 0.5 -> d_eff = 4, d_safe = 1 -> C = 1 / (3 + 0.05)
+    c = rk.collision_risk(NP, np.array(3.0), np.array(4.0), 0.5, 1.0, **kw)
+    assert float(c) == pytest.approx(1 / 3.05)
+    # d_eff = 2 - 2*0.6 = 0.8 <= d_safe = 1 -> C_max
+    c = rk.collision_risk(NP, np.array(2.0), np.array(0.0), 0.6, 1.0, **kw)
+    assert float(c) == 500.0
+    # boundary d_eff == d_safe counts as a breach (24)
+    c = rk.collision_risk(NP, np.array(1.0), np.array(0.0), 0.0, 1.0, **kw)
+    assert float(c) == 500.0
+
+
+def test_influence_distance_truncation_is_continuous():
+    kw = dict(k_sigma=0.0, epsilon=0.05, c_max=100.0, smooth=False)
+    at = rk.collision_risk(NP, np.array(3.0), np.array(0.0), 0.0, 1.0, influence_distance=2.0, **kw)
+    assert float(at) == pytest.approx(0.0, abs=1e-12)
+    inside = rk.collision_risk(NP, np.array(2.0), np.array(0.0), 0.0, 1.0, influence_distance=2.0, **kw)
+    assert float(inside) == pytest.approx(1 / 1.05 - 1 / 2.05)
+
+
+@given(st.floats(0.1, 20.0), st.floats(0.0, 1.0))
+def test_smooth_risk_matches_exact_away_from_the_switch(d, sl):
+    kw = dict(k_sigma=1.0, epsilon=0.05, c_max=200.0, influence_distance=None)
+    d_safe = 0.7
+    exact = float(rk.collision_risk(NP, np.array(d), np.array(0.0), sl, d_safe, smooth=False, **kw))
+    smooth = float(rk.collision_risk(NP, np.array(d), np.array(0.0), sl, d_safe, smooth=True, **kw))
+    z = d - sl - d_safe
+    if z > 0.2:
+        assert smooth == pytest.approx(exact, rel=2e-2)
+    if z < -0.2:
+        assert smooth == pytest.approx(exact, rel=1e-3)
+
+
+def test_chance_reformulation_bounds_the_collision_probability():
+    """If the deterministic form of (30) holds, Monte Carlo collision probability is <= epsilon."""
+    rng = np.random.default_rng(0)
+    eps = 0.05
+    kappa = rk.chance_quantile(eps)
+    mu = np.array([0.0, 0.0])
+    cov = np.array([[0.09, 0.05], [0.05, 0.04]])
+    d_safe = 0.6
+    for direction in (0.0, 0.7, 1.6, 2.5):
+        n = np.array([math.cos(direction), math.sin(direction)])
+        sigma_n = math.sqrt(n @ cov @ n)
+        d = d_safe + kappa * sigma_n + 1e-9  # the constraint is active
+        p = mu + d * n
+        g = rk.safety_margin(NP, p[0] - mu[0], p[1] - mu[1], cov[0, 0], cov[0, 1], cov[1, 1], 0.0, d_safe,
+                             mode="chance", k_sigma=0.0, kappa=kappa, smooth=False)
+        assert float(g) == pytest.approx(0.0, abs=1e-6)
+        o = rng.multivariate_normal(mu, cov, 200_000)
+        prob = np.mean(np.hypot(*(p - o).T) <= d_safe)
+        assert prob <= eps + 3e-3
+    # and the inflated (29) with k = kappa implies the chance form
+    assert kappa * math.sqrt(np.linalg.eigvalsh(cov).max()) >= kappa * sigma_n
+
+
+def test_map_risk_matches_risk_map_grid_at_cells():
+    cfg = planner_config()
+    rng = np.random.default_rng(3)
+    probs = rng.uniform(0, 1, (20, 30))
+    grid = OccupancyGrid(probabilities=probs, origin=(-1.0, 0.5), resolution=0.25)
+    mean = rng.uniform(0, 5, (3, cfg.prediction_horizon, 2))
+    cov = np.tile(np.diag([0.04, 0.09]), (3, cfg.prediction_horizon, 1, 1))
+    data = ProblemData(x0=np.zeros(5), u_prev=np.zeros(2), goal=np.ones(2), psi_ref=0.0, obs_mean=mean,
+                       obs_cov=cov, obs_radius=np.full(3, 0.3), static_xy=np.zeros((0, 2)),
+                       static_radius=np.zeros(0), occupancy=grid)
+    pred = Prediction(mean=mean, cov=cov, ids=(0, 1, 2), radii=[0.3] * 3, dt=cfg.dt)
+    xs, ys = grid.cell_centers()
+    r = cfg.risk
+    full = risk_map(probs, xs, ys, pred, r.alpha, r.beta, r.gamma, r.sigma_d, r.sigma_u)
+    # arbitrary points inside cells read that cell's value
+    pts = rng.uniform([-1.0, 0.5], [-1.0 + 30 * 0.25, 0.5 + 20 * 0.25], (200, 2))
+    ix = np.floor((pts[:, 0] + 1.0) / 0.25).astype(int)
+    iy = np.floor((pts[:, 1] - 0.5) / 0.25).astype(int)
+    np.testing.assert_allclose(map_risk_exact(pts[:, 0], pts[:, 1], data, cfg), full[iy, ix], rtol=1e-10)
+
+
+def test_cost_terms_by_hand_single_step():
+    cfg = planner_config(prediction_horizon=1, weights={"Q": [1.0, 2.0, 0.5], "R": [0.1, 0.2], "S": [1.0, 1.0],
+                                                        "P": [3.0, 3.0, 0.0], "risk": 2.0, "map": 0.0},
+                         risk={"constraint": "none"})
+    data = ProblemData(x0=np.zeros(5), u_prev=np.array([0.5, 0.0]), goal=np.array([2.0, 1.0]), psi_ref=0.0,
+                       obs_mean=np.array([[[4.0, 1.0]]]), obs_cov=np.zeros((1, 1, 2, 2)),
+                       obs_radius=np.array([0.5]), static_xy=np.zeros((0, 2)), static_radius=np.zeros(0))
+    states = np.array([[[0, 0, 0, 0, 0], [1.0, 0.0, 0.2, 0.0, 0.0]]])
+    controls = np.array([[[1.0, 0.5]]])
+    terms = evaluate_costs(states, controls, data, cfg)
+    assert terms["tracking"][0] == pytest.approx(1 * 1 + 2 * 1 + 0.5 * 0.04)
+    assert terms["terminal"][0] == pytest.approx(3 * 1 + 3 * 1)
+    assert terms["control"][0] == pytest.approx(0.1 * 1 + 0.2 * 0.25)
+    assert terms["smoothness"][0] == pytest.approx(0.25 + 0.25)
+    d = math.hypot(3.0, 1.0)
+    assert terms["risk"][0] == pytest.approx(2.0 / (d - (0.3 + 0.5 + 0.1) + 0.05))
+    assert terms["map"][0] == 0.0
+    assert terms["safety"][0] == 0.0
+
+
+def test_safety_violation_counts_worst_obstacle_per_step():
+    cfg = planner_config(prediction_horizon=1, risk={"constraint": "inflated", "k_sigma": 0.0, "d_margin": 0.0})
+    data = ProblemData(x0=np.zeros(5), u_prev=np.zeros(2), goal=np.zeros(2), psi_ref=0.0,
+                       obs_mean=np.array([[[0.5, 0.0]], [[0.0, 0.2]]]), obs_cov=np.zeros((2, 1, 2, 2)),
+                       obs_radius=np.array([0.1, 0.1]), static_xy=np.array([[0.0, -0.3]]),
+                       static_radius=np.array([0.1]))
+    states = np.zeros((1, 2, 5))
+    # robot r = 0.3: margins 0.5-0.4=0.1, 0.2-0.4=-0.2, 0.3-0.4=-0.1 -> slack 0.2
+    assert safety_violation(states, data, cfg)[0, 0] == pytest.approx(0.2)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(-50, 50), st.floats(-50, 50))
+def test_heading_error_exact_is_wrapped(psi, ref):
+    e2 = float(rk.heading_error_sq(NP, np.array(psi), ref, smooth=False))
+    w = math.atan2(math.sin(psi - ref), math.cos(psi - ref))
+    assert e2 == pytest.approx(w * w, abs=1e-9)
+    assert e2 <= math.pi**2 + 1e-9

@@ -1,0 +1,96 @@
+"""Both solvers: the same cost terms give the same number; limits (28) hold for every returned control."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from riskmpc.config import planner_config
+from riskmpc.planning.problem import evaluate_costs
+from riskmpc.planning.solvers import IpoptSolver, SamplingSolver, clip_controls, cold_guess
+from tests.helpers import problem
+
+
+def _cell_centre_trajectory(cfg, data, rng):
+    """A trajectory whose positions sit on cell centres of the occupancy grid (where c(p) and p agree)."""
+    n = cfg.prediction_horizon
+    g = data.occupancy
+    ix = rng.integers(5, 45, n + 1)
+    iy = rng.integers(5, 45, n + 1)
+    states = np.zeros((n + 1, 5))
+    states[:, 0] = g.origin[0] + (ix + 0.5) * g.resolution
+    states[:, 1] = g.origin[1] + (iy + 0.5) * g.resolution
+    states[:, 2] = rng.uniform(-3, 3, n + 1)
+    states[:, 3:] = rng.uniform(-1, 1, (n + 1, 2))
+    controls = rng.uniform(-1, 1, (n, 2))
+    return states, controls
+
+
+@pytest.mark.parametrize("constraint", ["chance", "inflated", "none"])
+def test_numpy_and_casadi_exact_costs_agree(constraint):
+    cfg = planner_config(risk={"constraint": constraint, "k_sigma": 1.5}, weights={"map": 0.7})
+    rng = np.random.default_rng(5)
+    for seed in range(3):
+        cfg, data = problem(cfg, obstacles=3, static=2, seed=seed)
+        states, controls = _cell_centre_trajectory(cfg, data, rng)
+        solver = IpoptSolver(cfg)
+        sym = solver.symbolic_costs(data, states, controls, smooth=False)
+        num = {k: float(v[0]) for k, v in evaluate_costs(states[None], controls[None], data, cfg).items()}
+        assert set(sym) == set(num)
+        for name in num:
+            assert sym[name] == pytest.approx(num[name], rel=1e-9, abs=1e-9), name
+
+
+def test_smooth_costs_close_to_exact_on_a_safe_trajectory():
+    cfg, data = problem(obstacles=2, static=0, seed=1)
+    guess = cold_guess(data, cfg)
+    solver = IpoptSolver(cfg)
+    smooth = solver.symbolic_costs(data, guess.states, guess.controls, smooth=True)
+    exact = {k: float(v[0]) for k, v in evaluate_costs(guess.states[None], guess.controls[None], data, cfg).items()}
+    for name in ("tracking", "control", "smoothness", "terminal", "risk"):
+        assert smooth[name] == pytest.approx(exact[name], rel=0.05, abs=1e-3), name
+
+
+def _check_limits(cfg, x0, controls, states):
+    assert np.all(controls[:, 0] >= cfg.v_min - 1e-7) and np.all(controls[:, 0] <= cfg.v_max + 1e-7)
+    assert np.all(np.abs(controls[:, 1]) <= cfg.w_max + 1e-7)
+    acc = np.diff(states[:, 4]) / cfg.dt
+    assert np.all(np.abs(acc) <= cfg.angular_accel_max + 1e-6)
+
+
+@pytest.mark.parametrize("solver_cls", [IpoptSolver, SamplingSolver])
+def test_solvers_converge_and_respect_limits(solver_cls):
+    cfg, data = problem(obstacles=3, static=2, seed=2)
+    solver = solver_cls(cfg)
+    out = solver.solve(data, cold_guess(data, cfg))
+    assert out.success, out.message
+    u, x = clip_controls(out.controls, data.x0, cfg)
+    np.testing.assert_allclose(u, out.controls, atol=1e-6)  # already within limits
+    _check_limits(cfg, data.x0, out.controls, x)
+    # better than the initial guess on the exact cost
+    guess = cold_guess(data, cfg)
+    j_guess = sum(evaluate_costs(guess.states[None], guess.controls[None], data, cfg).values())[0]
+    j_sol = sum(evaluate_costs(x[None], out.controls[None], data, cfg).values())[0]
+    assert j_sol < j_guess
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 10_000), st.floats(-3, 3), st.floats(-3, 3))
+def test_clip_controls_always_within_limits(seed, v0, w0):
+    cfg = planner_config()
+    rng = np.random.default_rng(seed)
+    u = rng.normal(0, 3, (cfg.prediction_horizon, 2))
+    x0 = np.array([0, 0, 0, np.clip(v0, cfg.v_min, cfg.v_max), np.clip(w0, -cfg.w_max, cfg.w_max)])
+    uc, xs = clip_controls(u, x0, cfg)
+    _check_limits(cfg, x0, uc, xs)
+
+
+def test_ipopt_builds_once_and_grows_capacity():
+    cfg, data = problem(obstacles=2, seed=0)
+    s = IpoptSolver(cfg, obstacle_capacity=4)
+    s.solve(data, cold_guess(data, cfg))
+    s.solve(data, cold_guess(data, cfg))
+    assert s.builds == 1
+    _, big = problem(obstacles=9, seed=0)
+    s.solve(big, cold_guess(big, cfg))
+    assert s.builds == 2 and s._obstacle_capacity == 16
