@@ -34,7 +34,11 @@ __all__ = ["World", "run_episode"]
 class World:
     """Simulated robot (eq. (4) with disturbances), moving obstacles, static map, range sensor, tracker."""
 
-    def __init__(self, scenario: ScenarioConfig) -> None:
+    def __init__(self, scenario: ScenarioConfig, obstacles: Any | None = None) -> None:
+        """``obstacles`` replaces the scenario's moving obstacles by any source with the interface of
+        ``MovingObstacles`` (``positions`` (J, 2) with NaN rows for absent obstacles, ``velocities``, ``radii``,
+        ``num_obstacles``, ``step()``, ``reset(rng)``); a source with ``observe_robot(state, radius)`` is told
+        the robot's state before each step (crowds that see the robot)."""
         self.scenario = scenario
         w = scenario.world
         self.cfg = w
@@ -43,7 +47,9 @@ class World:
         self.tracker = ObstacleTracker(w.sensor)
         self.params = UnicycleParams(w.robot.tau_v, w.robot.tau_w)
         self.rng = np.random.default_rng(scenario.seed)
-        self.obstacles = MovingObstacles(list(w.moving_obstacles), w.size, w.border, w.dt, self.rng)
+        if obstacles is None:
+            obstacles = MovingObstacles(list(w.moving_obstacles), w.size, w.border, w.dt, self.rng)
+        self.obstacles = obstacles
         self.state = np.asarray(w.robot.initial_state, dtype=float)
         self.k = 0
 
@@ -57,7 +63,8 @@ class World:
         r = self.cfg.robot.radius
         pos = self.obstacles.positions
         per = np.hypot(pos[:, 0] - p[0], pos[:, 1] - p[1]) - self.obstacles.radii - r if len(pos) else np.zeros(0)
-        best = float(per.min()) if per.size else math.inf
+        present = per[np.isfinite(per)]
+        best = float(present.min()) if present.size else math.inf
         if self.static_map.num_shapes:
             best = min(best, float(self.static_map.clearance(p[None], r)[0]))
         return best, per
@@ -97,6 +104,8 @@ class World:
         noise = None
         if rob.noise_v > 0 or rob.noise_w > 0:
             noise = self.rng.normal(0.0, 1.0, 2) * np.array([rob.noise_v, rob.noise_w])
+        if hasattr(self.obstacles, "observe_robot"):
+            self.obstacles.observe_robot(self.state.copy(), self.cfg.robot.radius)
         self.state = step(self.state, u, self.cfg.dt, self.params, noise)
         self.obstacles.step()
         self.k += 1
@@ -115,14 +124,16 @@ def run_episode(
     planner: Any,
     *,
     seed: int | None = None,
+    obstacles: Any | None = None,
     progress: bool = False,
     snapshots: bool = True,
     callback: Callable[[int, Observation, PlanResult], None] | None = None,
 ) -> EpisodeLog:
     """Run the closed loop of section 3 for ``scenario.steps`` steps (or until collision / goal) and log it.
 
-    ``planner`` is anything with ``plan(Observation) -> PlanResult`` and ``reset()``."""
-    world = World(scenario)
+    ``planner`` is anything with ``plan(Observation) -> PlanResult`` and ``reset()``; ``obstacles`` an optional
+    obstacle source replacing the scenario's (see ``World``)."""
+    world = World(scenario, obstacles=obstacles)
     obs, _ = world.reset(seed=seed)
     if hasattr(planner, "reset"):
         planner.reset()
