@@ -70,7 +70,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not args.no_animation:
         from riskmpc.viz.animation import animate
 
-        written.append(animate(log, out / "animation.mp4", every=args.anim_every))
+        written.append(animate(log, out / "animation.mp4", every=args.anim_every, progress=not args.quiet))
     print(f"Wrote {out / 'metrics.json'}, {out / 'config.json'}, {out / 'episode.npz'}")
     for p in written:
         print(f"      {p}")

@@ -112,6 +112,7 @@ class SolverConfig(_Model):
     noise_w: PositiveFloat = 0.6
     seed: int = 0
     strict: bool = False  # raise instead of falling back
+    ipopt_options: dict[str, float | int | str] = {}  # passed to IPOPT over riskmpc's defaults ("mu_init": 1e-4, ...)
 
 
 class PredictorConfig(_Model):

@@ -232,6 +232,7 @@ class IpoptSolver:
             "ipopt.linear_solver": "mumps",
             "error_on_fail": False,
         }
+        opts.update({f"ipopt.{k}": v for k, v in cfg.solver.ipopt_options.items()})
         self._solver = ca.nlpsol("riskmpc", "ipopt", nlp, opts)
         self._cost_fun = ca.Function("costs", [z, params], [ca.vertcat(*cost_terms.values(), f["safety"])])
         self._exact_cost_fun: Any = None

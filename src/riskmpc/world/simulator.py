@@ -220,6 +220,9 @@ def run_episode(
             "solver": scenario.planner.solver.type,
             "predictor": getattr(getattr(planner, "predictor", None), "name", scenario.planner.predictor.type),
             "goal_tolerance": scenario.world.goal_tolerance,
+            "v_min": cfg_p.v_min,
+            "v_max": cfg_p.v_max,
+            "w_max": cfg_p.w_max,
         },
     )
 
