@@ -136,3 +136,15 @@ def test_heading_error_exact_is_wrapped(psi, ref):
     w = math.atan2(math.sin(psi - ref), math.cos(psi - ref))
     assert e2 == pytest.approx(w * w, abs=1e-9)
     assert e2 <= math.pi**2 + 1e-9
+
+
+def test_map_risk_table_equals_direct_evaluation():
+    from riskmpc.planning.problem import MapRiskTable
+    from tests.helpers import problem
+
+    cfg, data = problem(obstacles=4, static=0, seed=4)
+    rng = np.random.default_rng(0)
+    table = MapRiskTable(data, cfg, data.x0[:2], 2.0)
+    pts = data.x0[:2] + rng.uniform(-3.0, 3.0, (500, 2))  # inside and outside the window
+    np.testing.assert_allclose(table(pts[:, 0], pts[:, 1]), map_risk_exact(pts[:, 0], pts[:, 1], data, cfg),
+                               rtol=1e-12)

@@ -16,7 +16,7 @@ from riskmpc.config import PlannerConfig
 from riskmpc.planning import risk as rk
 from riskmpc.types import FloatArray, OccupancyGrid
 
-__all__ = ["COST_TERMS", "ProblemData", "evaluate_costs", "map_risk_exact", "safety_violation"]
+__all__ = ["COST_TERMS", "MapRiskTable", "ProblemData", "evaluate_costs", "map_risk_exact", "safety_violation"]
 
 
 @dataclass(frozen=True)
@@ -99,6 +99,40 @@ def map_risk_exact(
     return total
 
 
+class MapRiskTable:
+    """R_k(c) of (16)-(18) tabulated on the cells within ``radius`` of ``center``: ``table(px, py)`` equals
+    ``map_risk_exact(px, py, data, cfg)`` exactly (the value of a point is that of its cell), computed once
+    per solve instead of once per sample. Points outside the window are evaluated directly."""
+
+    def __init__(self, data: ProblemData, cfg: PlannerConfig, center: FloatArray, radius: float) -> None:
+        self.data, self.cfg = data, cfg
+        g = data.occupancy
+        if g is None:
+            raise ValueError("MapRiskTable needs an occupancy grid to define the cells")
+        res, (ox, oy) = g.resolution, g.origin
+        ny, nx = g.shape
+        self.ix0 = max(0, int(np.floor((center[0] - radius - ox) / res)))
+        self.iy0 = max(0, int(np.floor((center[1] - radius - oy) / res)))
+        ix1 = min(nx, int(np.floor((center[0] + radius - ox) / res)) + 1)
+        iy1 = min(ny, int(np.floor((center[1] + radius - oy) / res)) + 1)
+        xs = ox + (np.arange(self.ix0, max(ix1, self.ix0)) + 0.5) * res
+        ys = oy + (np.arange(self.iy0, max(iy1, self.iy0)) + 0.5) * res
+        cx, cy = np.meshgrid(xs, ys)
+        self.values = map_risk_exact(cx, cy, data, cfg) if cx.size else np.zeros((0, 0))
+        self.res, self.ox, self.oy = res, ox, oy
+
+    def __call__(self, px: FloatArray, py: FloatArray) -> FloatArray:
+        ix = np.floor((px - self.ox) / self.res).astype(int) - self.ix0
+        iy = np.floor((py - self.oy) / self.res).astype(int) - self.iy0
+        h, w = self.values.shape
+        inside = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
+        out = np.empty(np.shape(px))
+        out[inside] = self.values[iy[inside], ix[inside]]
+        if not inside.all():
+            out[~inside] = map_risk_exact(px[~inside], py[~inside], self.data, self.cfg)
+        return out
+
+
 def obstacle_risk_exact(states: FloatArray, data: ProblemData, cfg: PlannerConfig) -> FloatArray:
     """Sum over obstacles j of C^(j)_{k+i}, eq. (23)-(25), for states (B, N+1, 5) -> (B, N) (steps i = 1..N)."""
     b, n1, _ = states.shape
@@ -149,9 +183,13 @@ def safety_violation(states: FloatArray, data: ProblemData, cfg: PlannerConfig) 
     return out
 
 
-def evaluate_costs(states: FloatArray, controls: FloatArray, data: ProblemData, cfg: PlannerConfig) -> dict[
-    str, FloatArray
-]:
+def evaluate_costs(
+    states: FloatArray,
+    controls: FloatArray,
+    data: ProblemData,
+    cfg: PlannerConfig,
+    map_table: MapRiskTable | None = None,
+) -> dict[str, FloatArray]:
     """Exact per-term costs of (26)-(27) for a batch: states (B, N+1, 5), controls (B, N, 2) -> name -> (B,).
 
     tracking  = sum_{i=1..N} e_i^T Q e_i (7); control = sum_{i=0..N-1} u_i^T R u_i;
@@ -176,10 +214,14 @@ def evaluate_costs(states: FloatArray, controls: FloatArray, data: ProblemData, 
         "smoothness": (du**2 @ s_w).sum(axis=1),
         "terminal": terminal,
         "risk": w.risk * obstacle_risk_exact(states, data, cfg).sum(axis=1),
-        "map": w.risk * w.map * map_risk_exact(x[..., 0], x[..., 1], data, cfg).sum(axis=1),
+        "map": w.risk * w.map * (map_table or _direct(data, cfg))(x[..., 0], x[..., 1]).sum(axis=1),
         "safety": cfg.risk.slack_weight * safety_violation(states, data, cfg).sum(axis=1),
     }
     return out
+
+
+def _direct(data: ProblemData, cfg: PlannerConfig) -> Any:
+    return lambda px, py: map_risk_exact(px, py, data, cfg)
 
 
 def aggregate_risk(states: FloatArray, data: ProblemData, cfg: PlannerConfig) -> FloatArray:

@@ -26,7 +26,7 @@ from scipy.ndimage import gaussian_filter
 from riskmpc.config import PlannerConfig
 from riskmpc.dynamics import UnicycleParams, step
 from riskmpc.planning import risk as rk
-from riskmpc.planning.problem import ProblemData, evaluate_costs, safety_violation
+from riskmpc.planning.problem import MapRiskTable, ProblemData, evaluate_costs, safety_violation
 from riskmpc.types import FloatArray
 
 __all__ = ["Guess", "IpoptSolver", "SamplingSolver", "Solver", "SolveOutput", "clip_controls", "make_solver"]
@@ -432,6 +432,10 @@ class SamplingSolver:
         budget = sc.max_solve_ms / 1000.0
         nominal, _ = clip_controls(guess.controls, data.x0, cfg)
         best_u, best_x, best_j = nominal, None, math.inf
+        table = None
+        if data.occupancy is not None and cfg.weights.map > 0:
+            reach = max(abs(data.x0[3]), cfg.v_max, abs(cfg.v_min)) * n * cfg.dt + data.occupancy.resolution
+            table = MapRiskTable(data, cfg, data.x0[:2], reach)
         iters = 0
         time_limited = False
         for it in range(sc.iterations):
@@ -441,7 +445,7 @@ class SamplingSolver:
             cand[0] = nominal
             cand[1] = np.array([0.0 if cfg.v_min <= 0 else cfg.v_min, 0.0])
             u, x = clip_controls(cand, data.x0, cfg)
-            terms = evaluate_costs(x, u, data, cfg)
+            terms = evaluate_costs(x, u, data, cfg, table)
             total = sum(terms.values())
             total = np.where(np.isfinite(total), total, np.inf)
             k = int(np.argmin(total))
@@ -458,7 +462,7 @@ class SamplingSolver:
                 time_limited = it + 1 < sc.iterations
                 break
         mean_u, mean_x = clip_controls(nominal, data.x0, cfg)
-        mean_j = float(sum(evaluate_costs(mean_x[None], mean_u[None], data, cfg).values())[0])
+        mean_j = float(sum(evaluate_costs(mean_x[None], mean_u[None], data, cfg, table).values())[0])
         if mean_j <= best_j or best_x is None:
             best_u, best_x, best_j = mean_u, mean_x, mean_j
         ok = bool(np.isfinite(best_j) and np.all(np.isfinite(best_x)))
