@@ -16,7 +16,7 @@ from riskmpc.world.simulator import World, run_episode
 @pytest.mark.slow
 @pytest.mark.parametrize("solver", ["ipopt", "sampling"])
 def test_paper_scenario_reaches_goal_safely(solver, tmp_path):
-    cfg = load_config("paper", {"planner": {"solver": {"type": solver}}})
+    cfg = load_config("paper", {"planner": {"solver": {"type": solver, "max_solve_ms": 5000}}})
     log = run_episode(cfg, Planner(cfg.planner))
     m = compute_metrics(log)
     assert m.reached_goal and not m.collision

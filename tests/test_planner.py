@@ -23,9 +23,13 @@ def _track(tid, n, t_end, p_end=(4.0, 3.0), v=(-0.5, 0.2)):
     return Track(id=tid, times=times, positions=pos, radius=0.3)
 
 
+# a generous time budget: these tests check behaviour, not speed, and CI machines are shared
+SLOW_OK = {"planner": {"solver": {"max_solve_ms": 10_000}}}
+
+
 @pytest.fixture(scope="module")
 def planner():
-    return Planner(load_config("paper").planner)
+    return Planner(load_config("paper", SLOW_OK).planner)
 
 
 def test_public_api_as_documented(planner):
@@ -150,3 +154,29 @@ def test_import_pulls_no_simulator_or_matplotlib():
         " 'riskmpc.world.obstacles', 'riskmpc.world.sensor', 'riskmpc.data'))]; print(bad); assert not bad, bad"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def sampling_planner():
+    return Planner(planner_config(solver={"type": "sampling", "samples": 64, "iterations": 1}))
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    st.floats(0, 20), st.floats(0, 20), st.floats(-10, 10), st.floats(0, 1.25), st.floats(-1.5, 1.5),
+    st.lists(st.tuples(st.floats(0, 20), st.floats(0, 20), st.integers(1, 6)), max_size=4),
+)
+def test_every_returned_control_respects_the_limits(sampling_planner, x, y, psi, v, w, obstacles):
+    cfg = sampling_planner.cfg
+    sampling_planner.reset()
+    tracks = [_track(i, n, 1.0, p_end=(ox, oy)) for i, (ox, oy, n) in enumerate(obstacles)]
+    obs = Observation(time=1.0, robot=RobotState(x, y, psi, v, w), goal=(10.0, 10.0), tracks=tracks)
+    r = sampling_planner.plan(obs)
+    assert cfg.v_min <= r.control.v <= cfg.v_max
+    assert abs(r.control.w) <= cfg.w_max + 1e-12
+    assert abs(r.control.w - w) / cfg.tau_w <= cfg.angular_accel_max + 1e-9
+    assert np.all(np.isfinite(r.states))
