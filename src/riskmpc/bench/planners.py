@@ -1,0 +1,124 @@
+"""The planners compared by the benchmark, selectable by name.
+
+=================  ===================================================================================
+``mpc-none``       Risk-Aware MPC, obstacles held at their last observed position (predictor ``none``)
+``mpc-cv``         Risk-Aware MPC with constant-velocity prediction and covariance (predictor ``cv``)
+``mpc-neural``     the paper's method: Risk-Aware MPC with the shipped neural predictor (``neural``)
+``dwa``            the classical Dynamic Window Approach (``riskmpc.planning.dwa``), no prediction
+=================  ===================================================================================
+
+An MPC name takes an optional solver suffix, ``:ipopt`` (default) or ``:sampling`` (MPPI):
+``mpc-cv:sampling``. The canonical name drops the default suffix (``mpc-cv:ipopt`` -> ``mpc-cv``). Every
+planner shares the scenario's robot model, limits and horizon (``PlannerConfig``): only the predictor and
+the solver type differ.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from riskmpc.config import ConfigError, PlannerConfig, planner_config
+
+__all__ = ["PLANNERS", "PlannerSpec", "build_planner", "check_available", "parse_planner", "parse_planners"]
+
+PLANNERS: dict[str, str] = {
+    "mpc-none": "none",
+    "mpc-cv": "cv",
+    "mpc-neural": "neural",
+    "dwa": "none",
+}
+SOLVERS = ("ipopt", "sampling")
+
+
+@dataclass(frozen=True)
+class PlannerSpec:
+    """A named planner: ``family`` "mpc" or "dwa", the predictor type and (MPC) the solver type."""
+
+    family: str
+    predictor: str
+    solver: str | None
+
+    @property
+    def name(self) -> str:
+        if self.family == "dwa":
+            return "dwa"
+        base = f"mpc-{self.predictor}"
+        return base if self.solver == "ipopt" else f"{base}:{self.solver}"
+
+    def __str__(self) -> str:
+        return self.name
+
+
+def parse_planner(text: str) -> PlannerSpec:
+    """``mpc-cv``, ``mpc-neural:sampling``, ``dwa``, ... -> ``PlannerSpec``; ValueError naming the choices."""
+    if not isinstance(text, str):
+        raise ValueError(f"a planner name must be a string, got {text!r}")
+    raw = text.strip()
+    base, sep, solver = raw.partition(":")
+    if base not in PLANNERS:
+        raise ValueError(f"unknown planner {raw!r}; choose from {', '.join(PLANNERS)} "
+                         f"(MPC ones optionally with :{' or :'.join(SOLVERS)})")
+    if base == "dwa":
+        if sep:
+            raise ValueError(f"planner {raw!r}: dwa has no solver suffix")
+        return PlannerSpec("dwa", "none", None)
+    solver = solver if sep else "ipopt"
+    if solver not in SOLVERS:
+        raise ValueError(f"planner {raw!r}: unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
+    return PlannerSpec("mpc", PLANNERS[base], solver)
+
+
+def parse_planners(text: str | list[str]) -> list[PlannerSpec]:
+    """A comma-separated list (or a list) of planner names, duplicates removed, order kept."""
+    items = text.split(",") if isinstance(text, str) else list(text)
+    out: list[PlannerSpec] = []
+    for item in items:
+        if not str(item).strip():
+            continue
+        spec = parse_planner(str(item))
+        if spec not in out:
+            out.append(spec)
+    if not out:
+        raise ValueError(f"--planners must name at least one planner, got {text!r}")
+    return out
+
+
+def planner_config_for(spec: PlannerSpec, base: PlannerConfig) -> PlannerConfig:
+    """The scenario's planner settings with the spec's predictor and solver."""
+    over: dict[str, Any] = {"predictor": {"type": spec.predictor}}
+    if spec.solver is not None:
+        over["solver"] = {"type": spec.solver}
+    try:
+        return planner_config(base.model_dump(mode="python"), **over)
+    except ConfigError as exc:  # pragma: no cover - the types are fixed above
+        raise ValueError(f"planner {spec.name}: {exc}") from None
+
+
+def build_planner(spec: PlannerSpec, base: PlannerConfig) -> Any:
+    """A fresh planner object (``Planner`` or ``DWAPlanner``) for ``spec`` on the settings ``base``."""
+    cfg = planner_config_for(spec, base)
+    if spec.family == "dwa":
+        from riskmpc.planning.dwa import DWAPlanner
+
+        return DWAPlanner(cfg)
+    from riskmpc.planning.planner import Planner, make_predictor
+
+    try:
+        predictor = make_predictor(cfg)
+    except (ImportError, AttributeError, FileNotFoundError) as exc:
+        raise ValueError(f"planner {spec.name}: its predictor {spec.predictor!r} is not available ({exc})") from exc
+    return Planner(cfg, predictor=predictor)
+
+
+def check_available(specs: list[PlannerSpec], base: PlannerConfig | None = None) -> None:
+    """Fail fast (ValueError) if a planner cannot be built here, e.g. no shipped neural model yet."""
+    cfg = base if base is not None else PlannerConfig()
+    for spec in specs:
+        if spec.family == "mpc" and spec.predictor == "neural":
+            from riskmpc.planning.planner import make_predictor
+
+            try:
+                make_predictor(planner_config_for(spec, cfg))
+            except (ImportError, AttributeError, FileNotFoundError, ValueError) as exc:
+                raise ValueError(f"planner {spec.name} is not available: {exc}") from exc

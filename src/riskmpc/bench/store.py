@@ -1,0 +1,152 @@
+"""The embedded results store of the benchmark: one SQLite file, one row per (suite, planner, seed).
+
+Each finished episode is written (and committed) at once, so an interrupted run loses only the episodes in
+flight; running the same command again skips every (suite, planner, seed) already stored. Schema::
+
+    episodes(suite TEXT, planner TEXT, seed INTEGER, outcome TEXT, metrics TEXT (JSON of
+             riskmpc.metrics.EpisodeMetrics.to_dict()), wall_time REAL (s), info TEXT (JSON), log TEXT
+             (path of the saved EpisodeLog or NULL), created REAL (unix time), PRIMARY KEY (suite, planner, seed))
+    suites(suite TEXT PRIMARY KEY, spec TEXT)   -- the suite's canonical JSON (riskmpc.bench.suites.SuiteSpec)
+
+The ``suites`` table guards resumption: a suite name stored with a different definition is refused, so
+results of two different suite definitions never mix in one table.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sqlite3
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["EpisodeRecord", "ResultStore", "StoreError"]
+
+
+class StoreError(ValueError):
+    """The results store cannot be used as asked (e.g. a suite stored with a different definition)."""
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """One finished episode: its key, outcome ("reached" | "collision" | "timeout"), metrics (a JSON-ready
+    dict), wall time (s), generator facts (``info``) and the path of its saved log, if any."""
+
+    suite: str
+    planner: str
+    seed: int
+    outcome: str
+    metrics: dict[str, Any]
+    wall_time: float
+    info: dict[str, Any] = field(default_factory=dict)
+    log: str | None = None
+
+
+def _json(value: Any) -> str:
+    def clean(v: Any) -> Any:
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {str(k): clean(x) for k, x in v.items()}
+        if isinstance(v, list | tuple):
+            return [clean(x) for x in v]
+        if hasattr(v, "item") and callable(v.item):  # numpy scalars
+            return clean(v.item())
+        return v
+
+    return json.dumps(clean(value), sort_keys=True)
+
+
+class ResultStore:
+    """SQLite results store at ``path`` (created with its folder if needed). Use as a context manager or
+    call ``close()``."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self._db = sqlite3.connect(str(self.path), timeout=30.0)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute(
+                "CREATE TABLE IF NOT EXISTS episodes (suite TEXT NOT NULL, planner TEXT NOT NULL, seed INTEGER NOT"
+                " NULL, outcome TEXT NOT NULL, metrics TEXT NOT NULL, wall_time REAL NOT NULL, info TEXT NOT NULL,"
+                " log TEXT, created REAL NOT NULL, PRIMARY KEY (suite, planner, seed))"
+            )
+            self._db.execute("CREATE TABLE IF NOT EXISTS suites (suite TEXT PRIMARY KEY, spec TEXT NOT NULL)")
+            self._db.commit()
+        except sqlite3.DatabaseError as exc:
+            raise StoreError(f"{self.path}: not a usable results store ({exc})") from None
+
+    def __enter__(self) -> ResultStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._db.close()
+
+    # ------------------------------------------------------------------ suites
+    def register_suite(self, suite: str, spec_json: str) -> None:
+        """Record the suite's definition, or check it against the stored one (StoreError if it differs)."""
+        row = self._db.execute("SELECT spec FROM suites WHERE suite = ?", (suite,)).fetchone()
+        if row is None:
+            self._db.execute("INSERT INTO suites (suite, spec) VALUES (?, ?)", (suite, spec_json))
+            self._db.commit()
+            return
+        if json.loads(row[0]) != json.loads(spec_json):
+            raise StoreError(
+                f"{self.path}: suite {suite!r} is stored with a different definition; use another --out folder"
+                f" (or delete {self.path.name}) to run the changed suite"
+            )
+
+    def suite_spec(self, suite: str) -> dict[str, Any] | None:
+        row = self._db.execute("SELECT spec FROM suites WHERE suite = ?", (suite,)).fetchone()
+        return None if row is None else json.loads(row[0])
+
+    # ------------------------------------------------------------------ episodes
+    def add(self, record: EpisodeRecord) -> None:
+        """Insert one episode and commit at once (an existing row with the same key is replaced)."""
+        if not isinstance(record, EpisodeRecord):
+            raise ValueError(f"record must be an EpisodeRecord, got {type(record).__name__}")
+        self._db.execute(
+            "INSERT OR REPLACE INTO episodes (suite, planner, seed, outcome, metrics, wall_time, info, log, created)"
+            " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (record.suite, record.planner, int(record.seed), record.outcome, _json(record.metrics),
+             float(record.wall_time), _json(record.info), record.log, time.time()),
+        )
+        self._db.commit()
+
+    def seeds(self, suite: str, planner: str) -> set[int]:
+        """Seeds of the episodes stored for (suite, planner)."""
+        rows = self._db.execute("SELECT seed FROM episodes WHERE suite = ? AND planner = ?", (suite, planner))
+        return {int(r[0]) for r in rows}
+
+    def count(self, suite: str | None = None) -> int:
+        if suite is None:
+            return int(self._db.execute("SELECT COUNT(*) FROM episodes").fetchone()[0])
+        return int(self._db.execute("SELECT COUNT(*) FROM episodes WHERE suite = ?", (suite,)).fetchone()[0])
+
+    def records(self, suite: str, planners: Iterable[str] | None = None,
+                seeds: Iterable[int] | None = None) -> list[EpisodeRecord]:
+        """Stored episodes of ``suite`` (optionally only some planners / seeds), ordered by planner and seed."""
+        rows = self._db.execute(
+            "SELECT suite, planner, seed, outcome, metrics, wall_time, info, log FROM episodes WHERE suite = ?"
+            " ORDER BY planner, seed", (suite,)
+        ).fetchall()
+        want_p = None if planners is None else set(planners)
+        want_s = None if seeds is None else {int(s) for s in seeds}
+        out = []
+        for s, p, seed, outcome, metrics, wall, info, log in rows:
+            if want_p is not None and p not in want_p:
+                continue
+            if want_s is not None and int(seed) not in want_s:
+                continue
+            out.append(EpisodeRecord(s, p, int(seed), outcome, json.loads(metrics), float(wall), json.loads(info), log))
+        return out
+
+    def suites(self) -> list[str]:
+        return [r[0] for r in self._db.execute("SELECT DISTINCT suite FROM episodes ORDER BY suite")]

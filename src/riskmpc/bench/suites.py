@@ -1,0 +1,504 @@
+"""Scenario suites: generators of randomized episodes, each a deterministic function of (suite, seed).
+
+A suite is a TOML file (the built-in ones live in ``riskmpc/bench/suites/``; ``riskmpc bench --suite
+FILE.toml`` takes any other) naming a *generator* and its parameters::
+
+    name = "crossing10"
+    description = "Circle crossing with 10 humans, robot invisible to them"
+    generator = "crossing"          # paper | crossing | replay
+    base = "paper"                  # scenario giving the robot, sensor and planner settings
+    steps = 200                     # episode budget K (the same for every planner)
+    [params]                        # the generator's parameters (see PaperParams, CrossingParams, ReplayParams)
+    humans = 10
+    [scenario]                      # optional overrides merged onto every generated ScenarioConfig
+    planner = { weights = { risk = 20.0 } }
+
+``make_episode(suite, seed)`` returns the episode's ``ScenarioConfig`` (world, planner, K, seed) and, for
+crowds and replays, the obstacle source that replaces the scenario's moving obstacles. Generators:
+
+* ``paper`` -- the paper's 20 x 20 m world (section 4) randomized: start and goal at opposite corners (one of
+  the four diagonals, ``corner_margin`` from the walls), a random number (``movers``, inclusive range) of
+  moving obstacles of the non-linear behaviours (waypoint walkers, sinusoidal weavers, stop-and-go, orbits;
+  ``riskmpc.world.spec``) and of static discs and boxes (``static``). With probability ``route_fraction`` a
+  mover is aimed at the robot's route: it passes a point of the start-goal line (lateral offset N(0, 0.5) m)
+  at about the time the robot, driving at ``robot_speed``, gets there (times 0.7-1.3), crossing the route at
+  90 +- 45 degrees; otherwise it moves anywhere. Static obstacles sit within +-``static_offset`` m of the
+  route, at least ``static_gap`` m apart and ``clear_start``/``clear_goal`` m from the start and goal.
+* ``crossing`` -- the circle-crossing protocol (``riskmpc.world.crowd``): ``humans`` humans moved by the
+  social force model (pysocialforce), the robot crossing the circle from (c_x, c_y - R) to (c_x, c_y + R);
+  ``visible`` makes the robot an agent the humans avoid.
+* ``replay`` -- real pedestrians of ETH/UCY files (``data``: paths or ``ucy``/``ucy:NAME``), a recording and a
+  time window drawn per episode, the route across the window's busiest area (``riskmpc.world.replay``).
+
+The random stream of a generator is ``numpy.random.default_rng([seed, tag])`` with a fixed tag per generator,
+independent of the world's own stream (``run_episode(seed=seed)``: sensor and drive noise).
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from riskmpc.config import ConfigError, ScenarioConfig, format_validation_error, load_config, validate_scenario
+
+__all__ = [
+    "CrossingParams",
+    "Episode",
+    "PaperParams",
+    "ReplayParams",
+    "SuiteSpec",
+    "builtin_suites",
+    "load_suite",
+    "make_episode",
+    "parse_suite_arg",
+]
+
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Range = tuple[NonNegFloat, NonNegFloat]
+IntRange = tuple[Annotated[int, Field(ge=0)], Annotated[int, Field(ge=0)]]
+
+_TAGS = {"paper": 0x9A7E, "crossing": 0xC055, "replay": 0x4E91}
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+def _check_range(model: BaseModel, *names: str) -> None:
+    for n in names:
+        lo, hi = getattr(model, n)
+        if lo > hi:
+            raise ValueError(f"{n}: the lower end ({lo}) must not exceed the upper end ({hi})")
+
+
+class PaperParams(_Model):
+    """Parameters of the ``paper`` generator (lengths in m, speeds in m/s, times in s; ranges inclusive)."""
+
+    size: tuple[PositiveFloat, PositiveFloat] = (20.0, 20.0)
+    corner_margin: PositiveFloat = 1.4
+    movers: IntRange = (4, 10)
+    behaviours: list[Literal["waypoints", "sinusoid", "stop_and_go", "orbit", "constant_velocity"]] = Field(
+        default=["waypoints", "sinusoid", "stop_and_go", "orbit"], min_length=1
+    )
+    speed: Range = (0.4, 0.8)
+    mover_radius: Range = (0.3, 0.45)
+    noise_std: NonNegFloat = 0.02
+    route_fraction: Annotated[float, Field(ge=0, le=1)] = 1.0
+    robot_speed: PositiveFloat = 1.0
+    static: IntRange = (2, 5)
+    static_radius: Range = (0.4, 0.9)
+    box_side: Range = (0.6, 2.0)
+    static_offset: NonNegFloat = 2.5
+    static_gap: NonNegFloat = 1.2
+    clear_start: NonNegFloat = 2.0
+    clear_goal: NonNegFloat = 1.5
+
+    @model_validator(mode="after")
+    def _check(self) -> PaperParams:
+        _check_range(self, "movers", "speed", "mover_radius", "static", "static_radius", "box_side")
+        if self.speed[0] <= 0:
+            raise ValueError(f"speed must be positive, got {self.speed}")
+        if self.mover_radius[0] <= 0 or self.static_radius[0] <= 0 or self.box_side[0] <= 0:
+            raise ValueError("mover_radius, static_radius and box_side must be positive")
+        if 2 * self.corner_margin >= min(self.size):
+            raise ValueError(f"corner_margin ({self.corner_margin}) is too large for the world {self.size}")
+        return self
+
+
+class CrossingParams(_Model):
+    """Parameters of the ``crossing`` generator (CrowdNav's circle crossing; m, m/s)."""
+
+    humans: Annotated[int, Field(ge=0, le=200)] = 5
+    visible: bool = False
+    circle_radius: PositiveFloat = 4.0
+    radius: PositiveFloat = 0.3
+    preferred_speed: PositiveFloat = 1.0
+    discomfort: NonNegFloat = 0.2
+    world_margin: PositiveFloat = 3.0  # world = square of side 2 (circle_radius + world_margin)
+    social_force_factor: NonNegFloat | None = None  # None = pysocialforce's default (5.1)
+
+
+class ReplayParams(_Model):
+    """Parameters of the ``replay`` generator (``riskmpc.world.replay.replay_episode``; m, s, degrees)."""
+
+    data: list[str] = Field(default=["ucy"], min_length=1)
+    radius: PositiveFloat = 0.3
+    route_length: PositiveFloat = 10.0
+    min_route_length: PositiveFloat = 4.0
+    angle_jitter_deg: Annotated[float, Field(ge=0, le=90)] = 30.0
+    start_clearance: NonNegFloat = 0.9
+    margin: PositiveFloat = 2.0
+    min_present: NonNegFloat = 3.0
+
+
+_PARAMS: dict[str, type[_Model]] = {"paper": PaperParams, "crossing": CrossingParams, "replay": ReplayParams}
+
+
+class SuiteSpec(_Model):
+    """A validated suite: generator, its parameters, the base scenario, episode budget and overrides."""
+
+    name: str
+    description: str = ""
+    generator: Literal["paper", "crossing", "replay"]
+    base: str = "paper"
+    steps: Annotated[int, Field(ge=1)] = 300
+    params: dict[str, Any] = {}
+    scenario: dict[str, Any] = {}
+
+    @model_validator(mode="after")
+    def _check(self) -> SuiteSpec:
+        _PARAMS[self.generator].model_validate(self.params)  # fails naming the key
+        return self
+
+    @property
+    def parsed_params(self) -> Any:
+        return _PARAMS[self.generator].model_validate(self.params)
+
+    def to_json(self) -> str:
+        """Canonical JSON (sorted keys) of the whole spec; two specs with the same JSON make the same episodes."""
+        return json.dumps(self.model_dump(mode="json"), sort_keys=True)
+
+
+@dataclass
+class Episode:
+    """One generated episode: its scenario, the obstacle source replacing the scenario's moving obstacles
+    (``None``: use them), and a few facts about it (e.g. the number of movers) for the report."""
+
+    scenario: ScenarioConfig
+    obstacles: Any | None = None
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------- loading
+def builtin_suites() -> dict[str, str]:
+    """Built-in suite names and their one-line descriptions."""
+    out: dict[str, str] = {}
+    for entry in sorted(resources.files("riskmpc.bench").joinpath("suites").iterdir(), key=lambda p: p.name):
+        if entry.name.endswith(".toml"):
+            data = _parse(entry.read_text(encoding="utf-8"), entry.name)
+            lines = str(data.get("description", "")).strip().splitlines()
+            out[entry.name[: -len(".toml")]] = lines[0] if lines else ""
+    return out
+
+
+def _parse(text: str, source: str) -> dict[str, Any]:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not a valid TOML file: {exc}") from None
+    return data
+
+
+def _parse_value(text: str) -> Any:
+    """A command-line override value with TOML semantics (10, 1.5, true, [1, 2], "x"); else the plain string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def parse_suite_arg(arg: str) -> tuple[str, dict[str, Any]]:
+    """Split ``NAME[:key=value,...]`` into the suite name (or path) and parameter overrides.
+
+    ``crossing:humans=10,visible=true`` -> ("crossing", {"humans": 10, "visible": True}). A value holding
+    commas must be written as a TOML array: ``data=["a.txt","b.txt"]``."""
+    if not isinstance(arg, str) or not arg.strip():
+        raise ValueError(f"--suite must name a suite, got {arg!r}")
+    name, sep, rest = arg.partition(":")
+    overrides: dict[str, Any] = {}
+    if sep and rest:
+        depth, cur, parts = 0, "", []
+        for ch in rest:
+            depth += ch in "[{"
+            depth -= ch in "]}"
+            if ch == "," and depth == 0:
+                parts.append(cur)
+                cur = ""
+            else:
+                cur += ch
+        parts.append(cur)
+        for part in parts:
+            key, eq, value = part.partition("=")
+            if not eq or not key.strip():
+                raise ValueError(f"suite parameter {part!r} in {arg!r} must look like key=value")
+            overrides[key.strip()] = _parse_value(value.strip())
+    return name, overrides
+
+
+def load_suite(name_or_path: str | Path, overrides: dict[str, Any] | None = None,
+               data: list[str] | None = None) -> SuiteSpec:
+    """Load a suite by built-in name or TOML path, with parameter ``overrides`` (merged into ``[params]``) and
+    replay ``data`` files (the ``--data`` arguments). The suite's ``name`` gets the overrides appended
+    (``crossing:humans=10``) so that results of different parameters are stored apart."""
+    path = Path(str(name_or_path))
+    if path.suffix == ".toml":
+        if not path.is_file():
+            raise ConfigError(f"suite file not found: {str(path)!r}")
+        raw, source = _parse(path.read_text(encoding="utf-8"), str(path)), str(path)
+    else:
+        entry = resources.files("riskmpc.bench").joinpath("suites", f"{name_or_path}.toml")
+        if not entry.is_file():
+            known = ", ".join(builtin_suites())
+            raise ConfigError(f"unknown suite {str(name_or_path)!r}: not a built-in ({known}) nor a .toml file")
+        raw, source = _parse(entry.read_text(encoding="utf-8"), f"{name_or_path}.toml"), f"{name_or_path}.toml"
+    raw.setdefault("name", path.stem)
+    params = dict(raw.get("params", {}))
+    suffix = []
+    for k, v in (overrides or {}).items():
+        params[k] = v
+        suffix.append(f"{k}={json.dumps(v) if not isinstance(v, str) else v}")
+    if data:
+        if raw.get("generator") != "replay":
+            raise ConfigError(f"{source}: --data is only for replay suites (generator = 'replay'), "
+                              f"this suite's generator is {raw.get('generator')!r}")
+        params["data"] = [str(d) for d in data]
+    raw["params"] = params
+    if suffix:
+        raw["name"] = f"{raw['name']}:{','.join(suffix)}"
+    try:
+        spec = SuiteSpec.model_validate(raw)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, source)) from None
+    if spec.generator == "replay":
+        from riskmpc.data.ethucy import resolve_data_args
+
+        try:
+            resolve_data_args(spec.parsed_params.data)
+        except (ValueError, FileNotFoundError) as exc:
+            raise ConfigError(f"{source}: params.data: {exc}") from None
+    return spec
+
+
+# --------------------------------------------------------------------------- generation
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """Deep merge of ``over`` onto a copy of ``base`` (tables merge, everything else replaces)."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _base(base: str) -> dict[str, Any]:
+    return load_config(base).model_dump(mode="python")
+
+
+def _scenario(spec: SuiteSpec, seed: int, world: dict[str, Any]) -> ScenarioConfig:
+    """The base scenario with the generated world, the planner grid over the world, K and the seed."""
+    d = copy.deepcopy(_base(spec.base))
+    d["name"] = f"{spec.name}#{seed}"
+    d["description"] = spec.description
+    d["seed"] = int(seed)
+    d["steps"] = spec.steps
+    d["stop_at_goal"] = True
+    d["world"] = _merge(d["world"], world)
+    d["planner"] = _merge(d["planner"], {"grid": {"origin": (0.0, 0.0), "size": tuple(d["world"]["size"])}})
+    if spec.scenario:
+        d = _merge(d, spec.scenario)
+    return validate_scenario(d, f"suite {spec.name!r}, seed {seed}")
+
+
+def make_episode(spec: SuiteSpec, seed: int) -> Episode:
+    """Episode ``seed`` of the suite: a deterministic function of (spec, seed)."""
+    if not isinstance(spec, SuiteSpec):
+        raise ValueError(f"spec must be a SuiteSpec (see load_suite), got {type(spec).__name__}")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    rng = np.random.default_rng([int(seed), _TAGS[spec.generator]])
+    gen = {"paper": _paper, "crossing": _crossing, "replay": _replay}[spec.generator]
+    return gen(spec, int(seed), rng)
+
+
+def _unit(a: float) -> np.ndarray:
+    return np.array([math.cos(a), math.sin(a)])
+
+
+def _paper(spec: SuiteSpec, seed: int, rng: np.random.Generator) -> Episode:
+    p: PaperParams = spec.parsed_params
+    lx, ly = p.size
+    m = p.corner_margin
+    corners = [np.array(c) for c in ((m, m), (lx - m, m), (lx - m, ly - m), (m, ly - m))]
+    i = int(rng.integers(4))
+    start, goal = corners[i], corners[(i + 2) % 4]
+    route = goal - start
+    length = float(np.hypot(*route))
+    along = route / length
+    normal = np.array([-along[1], along[0]])
+    route_angle = math.atan2(along[1], along[0])
+    heading = route_angle + rng.uniform(-math.pi / 4, math.pi / 4)
+
+    # static obstacles near the route
+    statics: list[dict[str, Any]] = []
+    placed: list[tuple[np.ndarray, float]] = []
+    n_static = int(rng.integers(p.static[0], p.static[1] + 1))
+    for _ in range(n_static):
+        for _try in range(60):
+            c = start + rng.uniform(0.15, 0.85) * route + rng.uniform(-p.static_offset, p.static_offset) * normal
+            if rng.random() < 0.6:
+                r = rng.uniform(*p.static_radius)
+                shape: dict[str, Any] = {"kind": "circle", "center": (float(c[0]), float(c[1])), "radius": float(r)}
+                bound = r
+            else:
+                w, h = rng.uniform(*p.box_side), rng.uniform(p.box_side[0], max(p.box_side[0], 0.5 * p.box_side[1]))
+                shape = {"kind": "rectangle", "center": (float(c[0]), float(c[1])), "size": (float(w), float(h)),
+                         "angle": float(rng.uniform(0.0, math.pi))}
+                bound = 0.5 * math.hypot(w, h)
+            if not (bound <= c[0] <= lx - bound and bound <= c[1] <= ly - bound):
+                continue
+            if np.hypot(*(c - start)) < bound + p.clear_start or np.hypot(*(c - goal)) < bound + p.clear_goal:
+                continue
+            if any(np.hypot(*(c - q)) < bound + rq + p.static_gap for q, rq in placed):
+                continue
+            statics.append(shape)
+            placed.append((c, bound))
+            break
+
+    # movers
+    movers: list[dict[str, Any]] = []
+    n_movers = int(rng.integers(p.movers[0], p.movers[1] + 1))
+    travel = length / p.robot_speed
+    for _ in range(n_movers):
+        kind = str(rng.choice(p.behaviours))
+        speed = float(rng.uniform(*p.speed))
+        radius = float(rng.uniform(*p.mover_radius))
+        for _try in range(30):
+            if rng.random() < p.route_fraction:
+                s = rng.uniform(0.15, 0.9)
+                cross = start + s * route + rng.normal(0.0, 0.5) * normal
+                t_c = s * travel * rng.uniform(0.7, 1.3)
+                phi = route_angle + math.pi / 2 + rng.uniform(-math.pi / 4, math.pi / 4) + math.pi * rng.integers(2)
+            else:
+                cross = np.array([rng.uniform(1.0, lx - 1.0), rng.uniform(1.0, ly - 1.0)])
+                t_c = rng.uniform(0.0, travel)
+                phi = rng.uniform(-math.pi, math.pi)
+            spec_m = _mover(kind, cross, t_c, phi, speed, radius, p, rng)
+            st = np.array(spec_m["start"])
+            if np.hypot(*(st - start)) < p.clear_start + radius + 0.3 or np.hypot(*(st - goal)) < radius + 0.5:
+                continue
+            if any(np.hypot(*(st - q)) < radius + rq + 0.2 for q, rq in placed):
+                continue
+            movers.append(spec_m)
+            break
+    world = {
+        "size": (lx, ly),
+        "goal": (float(goal[0]), float(goal[1])),
+        "robot": {"initial_state": (float(start[0]), float(start[1]), float(heading), 0.0, 0.0)},
+        "static_obstacles": statics,
+        "moving_obstacles": movers,
+        "border": "reflect",
+    }
+    return Episode(_scenario(spec, seed, world), None, {"movers": len(movers), "static": len(statics)})
+
+
+def _clip_point(q: np.ndarray, r: float, p: PaperParams) -> tuple[float, float]:
+    lx, ly = p.size
+    return float(np.clip(q[0], r, lx - r)), float(np.clip(q[1], r, ly - r))
+
+
+def _mover(kind: str, cross: np.ndarray, t_c: float, phi: float, speed: float, radius: float,
+           p: PaperParams, rng: np.random.Generator) -> dict[str, Any]:
+    """A mover of ``kind`` that passes ``cross`` about ``t_c`` s after the start, moving along ``phi``."""
+    u = _unit(phi)
+    base: dict[str, Any] = {"kind": kind, "radius": radius, "noise_std": p.noise_std}
+    if kind == "waypoints":
+        half = rng.uniform(3.0, 6.0)
+        a, b = _clip_point(cross - half * u, radius, p), _clip_point(cross + half * u, radius, p)
+        st = _clip_point(cross - min(speed * t_c, half) * u, radius, p)
+        return base | {"start": st, "waypoints": [b, a], "speed": speed, "max_turn_rate": 1.5, "loop": True}
+    if kind == "sinusoid":
+        amp, period, phase = rng.uniform(0.5, 1.5), rng.uniform(4.0, 8.0), rng.uniform(0.0, 2 * math.pi)
+        st = _clip_point(cross - speed * t_c * u, radius, p)
+        return base | {"start": st, "velocity": (float(speed * u[0]), float(speed * u[1])), "amplitude": amp,
+                       "period": period, "phase": phase}
+    if kind == "stop_and_go":
+        go, stop = rng.uniform(2.0, 4.0), rng.uniform(1.0, 3.0)
+        st = _clip_point(cross - speed * t_c * go / (go + stop) * u, radius, p)
+        return base | {"start": st, "velocity": (float(speed * u[0]), float(speed * u[1])), "go_time": go,
+                       "stop_time": stop, "phase": float(rng.uniform(0.0, go + stop))}
+    if kind == "orbit":
+        r_orbit = rng.uniform(1.5, 3.0)
+        omega = speed / r_orbit * (1.0 if rng.random() < 0.5 else -1.0)
+        theta_c = rng.uniform(-math.pi, math.pi)
+        center = cross - r_orbit * _unit(theta_c)
+        st = center + r_orbit * _unit(theta_c - omega * t_c)
+        lx, ly = p.size
+        center = np.clip(center, 0.0, [lx, ly])
+        st_c = _clip_point(st, radius, p)
+        return base | {"start": st_c, "center": (float(center[0]), float(center[1])), "angular_speed": float(omega)}
+    # constant velocity (eq. (9))
+    st = _clip_point(cross - speed * t_c * u, radius, p)
+    return base | {"start": st, "velocity": (float(speed * u[0]), float(speed * u[1]))}
+
+
+def _crossing(spec: SuiteSpec, seed: int, rng: np.random.Generator) -> Episode:
+    from riskmpc.world.crowd import CrowdObstacles, circle_crossing
+
+    p: CrossingParams = spec.parsed_params
+    side = 2.0 * (p.circle_radius + p.world_margin)
+    c = np.array([side / 2, side / 2])
+    start = c + np.array([0.0, -p.circle_radius])
+    goal = c + np.array([0.0, p.circle_radius])
+    robot_radius = float(_base(spec.base)["world"]["robot"]["radius"])
+    starts, goals = circle_crossing(
+        p.humans, rng, center=(float(c[0]), float(c[1])), circle_radius=p.circle_radius, radius=p.radius,
+        preferred_speed=p.preferred_speed, discomfort=p.discomfort, robot_start=(float(start[0]), float(start[1])),
+        robot_goal=(float(goal[0]), float(goal[1])), robot_radius=robot_radius,
+    )
+    world = {
+        "size": (side, side),
+        "goal": (float(goal[0]), float(goal[1])),
+        "robot": {"initial_state": (float(start[0]), float(start[1]), math.pi / 2, 0.0, 0.0)},
+        "static_obstacles": [],
+        "moving_obstacles": [],
+        "border": "none",
+    }
+    scenario = _scenario(spec, seed, world)
+    crowd = CrowdObstacles(starts, goals, scenario.world.dt, radius=p.radius, preferred_speed=p.preferred_speed,
+                           robot_visible=p.visible, robot_goal=(float(goal[0]), float(goal[1])),
+                           social_force_factor=p.social_force_factor)
+    return Episode(scenario, crowd, {"humans": p.humans, "visible": p.visible})
+
+
+@functools.lru_cache(maxsize=4)
+def _recordings(data: tuple[str, ...]) -> tuple[Any, ...]:
+    from riskmpc.data.ethucy import load_recordings
+
+    return tuple(load_recordings(list(data)))
+
+
+def _replay(spec: SuiteSpec, seed: int, rng: np.random.Generator) -> Episode:
+    from riskmpc.world.replay import ReplayObstacles, replay_episode
+
+    p: ReplayParams = spec.parsed_params
+    recs = _recordings(tuple(p.data))
+    dt = float(_base(spec.base)["world"]["dt"])
+    rec = recs[int(rng.integers(len(recs)))]
+    task = replay_episode(
+        rec, spec.steps, dt, rng, route_length=p.route_length, min_route_length=p.min_route_length,
+        angle_jitter=math.radians(p.angle_jitter_deg), start_clearance=p.start_clearance, margin=p.margin,
+        min_present=p.min_present,
+    )
+    world = {
+        "size": task.size,
+        "goal": (float(task.goal[0]), float(task.goal[1])),
+        "robot": {"initial_state": (float(task.start[0]), float(task.start[1]), task.heading, 0.0, 0.0)},
+        "static_obstacles": [],
+        "moving_obstacles": [],
+        "border": "none",
+    }
+    scenario = _scenario(spec, seed, world)
+    source = ReplayObstacles(task.positions, dt, p.radius)
+    info = {"recording": task.recording, "t0": task.t0, "pedestrians": len(task.ids),
+            "route_length": float(np.hypot(*(task.goal - task.start)))}
+    return Episode(scenario, source, info)
