@@ -100,10 +100,18 @@ class GridConfig(_Model):
 
 
 class SolverConfig(_Model):
-    type: Literal["ipopt", "sampling"] = "ipopt"
+    """The MPC solver. ``ipopt`` and ``fatrop`` solve the same stage-wise NLP (gradient-based interior
+    points; fatrop exploits the stage structure), ``sampling`` is MPPI on the exact piecewise cost."""
+
+    type: Literal["ipopt", "fatrop", "sampling"] = "ipopt"
     max_iter: Annotated[int, Field(ge=1)] = 80
     tolerance: PositiveFloat = 1.0e-4
-    max_solve_ms: PositiveFloat = 250.0  # time budget of one solve; over it the best iterate or fallback
+    max_solve_ms: PositiveFloat = 250.0  # time budget of one solve; over it the best rollout or fallback
+    # gradient-based solvers (ipopt, fatrop)
+    constraint_slots: Annotated[int, Field(ge=0, le=256)] = 12  # safety constraints per step, most threatening first
+    codegen: bool = True  # compile the NLP to C (cached on disk) once it has been solved codegen_after times
+    codegen_after: Annotated[int, Field(ge=0)] = 10
+    codegen_dir: str | None = None  # default $RISKMPC_CACHE_DIR or ~/.cache/riskmpc/codegen
     # sampling solver (MPPI)
     samples: Annotated[int, Field(ge=8)] = 1024
     iterations: Annotated[int, Field(ge=1)] = 3
@@ -113,6 +121,7 @@ class SolverConfig(_Model):
     seed: int = 0
     strict: bool = False  # raise instead of falling back
     ipopt_options: dict[str, float | int | str] = {}  # passed to IPOPT over riskmpc's defaults ("mu_init": 1e-4, ...)
+    fatrop_options: dict[str, float | int | str | bool] = {}  # passed to fatrop over riskmpc's defaults
 
 
 class PredictorConfig(_Model):

@@ -7,6 +7,8 @@ expression in CasADi (exact or smooth, see ``riskmpc.planning.risk``). A test ch
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -16,7 +18,15 @@ from riskmpc.config import PlannerConfig
 from riskmpc.planning import risk as rk
 from riskmpc.types import FloatArray, OccupancyGrid
 
-__all__ = ["COST_TERMS", "MapRiskTable", "ProblemData", "evaluate_costs", "map_risk_exact", "safety_violation"]
+__all__ = [
+    "COST_TERMS",
+    "MapRiskTable",
+    "ProblemData",
+    "evaluate_costs",
+    "map_gaussian_nodes",
+    "map_risk_exact",
+    "safety_violation",
+]
 
 
 @dataclass(frozen=True)
@@ -26,7 +36,8 @@ class ProblemData:
     x0 (5,) state x_k; u_prev (2,) the control applied at k-1 (for Delta u of (26)); goal (2,) and psi_ref
     the reference (5); obs_mean (J, N, 2), obs_cov (J, N, 2, 2), obs_radius (J,) the predicted obstacles
     (32); static_xy (M, 2), static_radius (M,) static obstacle points taken from the occupancy grid;
-    occupancy the grid p_k(c) of the map term (27), or None."""
+    occupancy the grid p_k(c) of the map term (27), or None. The arrays are not to be modified after
+    construction (derived quantities such as ``lambda_max`` are computed once and cached)."""
 
     x0: FloatArray
     u_prev: FloatArray
@@ -47,10 +58,15 @@ class ProblemData:
     def num_static(self) -> int:
         return int(self.static_xy.shape[0])
 
-    @property
+    @functools.cached_property
+    def lambda_max(self) -> FloatArray:
+        """lambda_max(Sigma) per obstacle and step, (J, N) (m^2)."""
+        return rk.lambda_max_2x2(self.obs_cov)
+
+    @functools.cached_property
     def sqrt_lambda(self) -> FloatArray:
         """sqrt(lambda_max(Sigma)) per obstacle and step, (J, N)."""
-        return np.sqrt(np.maximum(rk.lambda_max_2x2(self.obs_cov), 0.0))
+        return np.sqrt(np.maximum(self.lambda_max, 0.0))
 
 
 COST_TERMS = ("tracking", "control", "smoothness", "terminal", "risk", "map", "safety")
@@ -88,7 +104,7 @@ def map_risk_exact(
     if data.num_obstacles:
         mx = data.obs_mean[..., 0].reshape(-1)
         my = data.obs_mean[..., 1].reshape(-1)
-        lam = rk.lambda_max_2x2(data.obs_cov).reshape(-1)
+        lam = data.lambda_max.reshape(-1)
         flat_x = np.reshape(cx, (-1, 1))
         flat_y = np.reshape(cy, (-1, 1))
         g = rk.map_gaussian_risk(
@@ -97,6 +113,40 @@ def map_risk_exact(
         )
         total = total + g.sum(axis=1).reshape(np.shape(px))
     return total
+
+
+def map_gaussian_nodes(
+    xs: FloatArray, ys: FloatArray, data: ProblemData, cfg: PlannerConfig, *, tolerance: float = 1e-12
+) -> FloatArray:
+    """beta D + gamma U of (17)-(18) at the nodes of a rectilinear grid, shape (len(ys), len(xs)).
+
+    Entry [iy, ix] is the sum over every obstacle j and horizon step i of the summand of (17)-(18) at the point
+    (xs[ix], ys[iy]), the same number as ``map_risk_exact`` minus its occupancy term at that point (when the point
+    is a cell centre). The Gaussians factorise over the axes, so the double sum is two matrix products
+    (ny, M) @ (M, nx) for the M = J N predicted means. Means farther than
+    sigma sqrt(2 ln(1 / tolerance)) (per length scale) outside the node box are skipped: each of them would add
+    less than tolerance * (beta + gamma lambda_max) to any node."""
+    r = cfg.risk
+    out = np.zeros((ys.size, xs.size))
+    if data.num_obstacles == 0 or xs.size == 0 or ys.size == 0:
+        return out
+    mx = data.obs_mean[..., 0].reshape(-1)
+    my = data.obs_mean[..., 1].reshape(-1)
+    lam = data.lambda_max.reshape(-1)
+    cut = max(r.sigma_d, r.sigma_u) * math.sqrt(2.0 * math.log(1.0 / tolerance))
+    keep = (mx >= xs[0] - cut) & (mx <= xs[-1] + cut) & (my >= ys[0] - cut) & (my <= ys[-1] + cut)
+    if not keep.any():
+        return out
+    mx, my, lam = mx[keep], my[keep], lam[keep]
+    dx2 = (xs[:, None] - mx[None, :]) ** 2  # (nx, M)
+    dy2 = (ys[:, None] - my[None, :]) ** 2  # (ny, M)
+    if r.beta:
+        inv = 1.0 / (2.0 * r.sigma_d**2)
+        out += r.beta * (np.exp(-dy2 * inv) @ np.exp(-dx2 * inv).T)
+    if r.gamma:
+        inv = 1.0 / (2.0 * r.sigma_u**2)
+        out += r.gamma * ((np.exp(-dy2 * inv) * lam[None, :]) @ np.exp(-dx2 * inv).T)
+    return out
 
 
 class MapRiskTable:

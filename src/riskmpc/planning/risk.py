@@ -24,6 +24,7 @@ This is a sufficient (conservative) condition, not an approximation.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -83,6 +84,7 @@ class CasadiOps:
         return ca.if_else(cond, a, b)
 
 
+@functools.lru_cache(maxsize=64)
 def chance_quantile(epsilon: float) -> float:
     """Phi^{-1}(1 - epsilon): the standard-normal quantile of the chance constraint (30)."""
     if not 0 < epsilon < 0.5:

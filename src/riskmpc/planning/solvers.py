@@ -1,40 +1,100 @@
-"""The two MPC solvers behind one interface.
+"""The MPC solvers behind one interface.
 
-``IpoptSolver``: gradient-based, CasADi + IPOPT, multiple shooting, the smooth forms of
-``riskmpc.planning.risk``; obstacles, static points and the occupancy grid are NLP parameters, so the
-CasADi function is built once (rebuilt only when the obstacle capacity or the grid geometry grows);
-primal and dual warm start from the shifted previous solution.
+Gradient-based (``IpoptSolver``, ``FatropSolver``): one CasADi SX NLP, multiple shooting, ordered stage-wise
+(x_0, u_0, x_1, u_1, ..., x_N) so that a structure-exploiting interior point (fatrop, shipped with CasADi)
+can factorise it by a Riccati recursion; IPOPT solves the very same NLP. Everything that changes between
+planning steps is an NLP parameter, so the NLP is built once per *layout* (obstacle and static-point slot
+counts) and, with ``solver.codegen``, compiled to C once per layout and machine (a shared library cached on
+disk under a hash of the NLP). Cost terms are the smooth forms of ``riskmpc.planning.risk``:
+
+* tracking, control, smoothness and terminal terms of (26) with Q, R, S, P; the state carries the previous
+  control so that Delta u_i = u_i - u_{i-1} is a per-stage term, and the per-step safety slack S_i;
+* collision risk w_r sum_j C^(j)_{k+i} (21)-(25) of *every* predicted obstacle (slots padded by masks);
+* the map term w_r rho R_k(p_i) of (27): R = alpha p + beta D + gamma U (16)-(18) is evaluated on the nodes
+  of a small window around the robot that contains every position reachable within the horizon
+  (``ReachWindow``: spacing half a grid cell, the occupancy blurred by one cell as before) and interpolated
+  bilinearly at the rollout positions; D and U are the exact sums over all obstacles and horizon steps at
+  the nodes (``problem.map_gaussian_nodes``). This replaces an O(N^2 J) Gaussian sum per stage inside the NLP
+  by a table of about 2700 numbers per solve; the interpolation error is below h^2 / 8 max|R''|;
+* safety constraints (29)/(30) g_ij + S_i >= 0 with an exact L1 penalty on S_i >= 0, only for the obstacles
+  whose constraint can become active: |mu - p_0| > reach_i + d_safe + c sqrt(lambda_max) (reach_i the
+  farthest the robot can drive in i steps, c the inflation/chance factor) proves g_ij > 0 for every
+  dynamically feasible rollout, so such a constraint is left out exactly; at most ``solver.constraint_slots``
+  nearest obstacles per step keep one (the others still enter the risk cost), as do the static points.
+
+Primal and dual warm start from the shifted previous solution. The time budget ``solver.max_solve_ms``:
+IPOPT stops at its wall-time limit; both stop at ``max_iter``; a solve that ran out of time or iterations
+returns the best dynamically feasible rollout (the iterate's controls or the warm start, whichever has the
+lower exact cost) with ``time_limited`` set, so a step never stalls the robot.
 
 ``SamplingSolver``: MPPI (Williams et al.), vectorised NumPy, evaluating the paper's exact piecewise cost
 (``riskmpc.planning.problem.evaluate_costs``); control limits (28) are enforced in the rollout by clipping.
 
-Both take a ``ProblemData`` and a ``Guess`` and return a ``SolveOutput``; neither raises on a failed
-solve (the planner decides what to do).
+All take a ``ProblemData`` and a ``Guess`` and return a ``SolveOutput``; none raises on a failed solve (the
+planner decides what to do).
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+import shutil
+import subprocess
+import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import casadi as ca
 import numpy as np
-from scipy.ndimage import gaussian_filter
 
 from riskmpc.config import PlannerConfig
 from riskmpc.dynamics import UnicycleParams, step
 from riskmpc.planning import risk as rk
-from riskmpc.planning.problem import MapRiskTable, ProblemData, evaluate_costs, safety_violation
+from riskmpc.planning.problem import (
+    MapRiskTable,
+    ProblemData,
+    evaluate_costs,
+    map_gaussian_nodes,
+    safety_violation,
+)
 from riskmpc.types import FloatArray
 
-__all__ = ["Guess", "IpoptSolver", "SamplingSolver", "Solver", "SolveOutput", "clip_controls", "make_solver"]
+__all__ = [
+    "FatropSolver",
+    "Guess",
+    "IpoptSolver",
+    "ReachWindow",
+    "SamplingSolver",
+    "SolveOutput",
+    "Solver",
+    "clip_controls",
+    "codegen_cache_dir",
+    "make_solver",
+]
+
+_FAR = 1.0e3  # m: where unused obstacle and static-point slots sit
+
+
+def _gaussian_weights(sigma: float = 1.0, truncate: float = 4.0) -> FloatArray:
+    """The 1-D kernel of ``scipy.ndimage.gaussian_filter`` (sigma in cells): exp(-x^2 / 2 sigma^2), |x| <= radius
+    = int(truncate sigma + 0.5), normalised to sum 1."""
+    rad = int(truncate * sigma + 0.5)
+    x = np.arange(-rad, rad + 1, dtype=float)
+    w = np.exp(-0.5 * x * x / sigma**2)
+    return np.asarray(w / w.sum())
+
+
+_BLUR_WEIGHTS = _gaussian_weights()
+_FORMULATION = "stage-nlp-1"  # bump when the NLP changes in a way the C cache key would not see
 
 
 @dataclass
 class Guess:
-    """Initial guess: controls (N, 2) and states (N+1, 5); optional IPOPT multipliers."""
+    """Initial guess: controls (N, 2) and states (N+1, 5); optional multipliers of the previous solve."""
 
     controls: FloatArray
     states: FloatArray
@@ -63,11 +123,14 @@ class Solver(Protocol):
     def solve(self, data: ProblemData, guess: Guess) -> SolveOutput: ...
 
 
+# --------------------------------------------------------------------------------------------- limits
 def clip_controls(controls: FloatArray, x0: FloatArray, cfg: PlannerConfig) -> tuple[FloatArray, FloatArray]:
     """Project controls (..., N, 2) onto the limits (28) along the rollout from x0: v_cmd in [v_min, v_max],
     w_cmd in [-w_max, w_max] and the angular acceleration (w_{i+1} - w_i)/dt = (w_cmd - w_i)/tau_w in
     [-a_max, a_max]. Returns (clipped controls, states (..., N+1, 5))."""
     u = np.array(controls, dtype=float, copy=True)
+    if u.ndim == 2 and np.ndim(x0) == 1:
+        return _clip_single(u, np.asarray(x0, dtype=float), cfg)
     n = u.shape[-2]
     params = UnicycleParams(cfg.tau_v, cfg.tau_w)
     states = np.empty(u.shape[:-2] + (n + 1, 5))
@@ -84,326 +147,1008 @@ def clip_controls(controls: FloatArray, x0: FloatArray, cfg: PlannerConfig) -> t
     return u, states
 
 
-# --------------------------------------------------------------------------------------------- IPOPT
-class IpoptSolver:
-    """Gradient-based Risk-Aware MPC: CasADi NLP, multiple shooting, IPOPT."""
+def _clip_single(u: FloatArray, x0: FloatArray, cfg: PlannerConfig) -> tuple[FloatArray, FloatArray]:
+    """``clip_controls`` for one sequence (N, 2), in scalar arithmetic (the same operations as eq. (4) in
+    ``riskmpc.dynamics.step``; NumPy per-call overhead dominates at this size)."""
+    n = u.shape[0]
+    dt, tv, tw = cfg.dt, cfg.tau_v, cfg.tau_w
+    span = tw * cfg.angular_accel_max
+    v_lo, v_hi, w_max = cfg.v_min, cfg.v_max, cfg.w_max
+    X, Y, psi, v, w = (float(a) for a in x0)
+    rows = [[X, Y, psi, v, w]]
+    uu = u.tolist()
+    for i in range(n):
+        vc = min(max(uu[i][0], v_lo), v_hi)
+        lo = max(-w_max, w - span)
+        hi = max(min(w_max, w + span), lo)
+        wc = min(max(uu[i][1], lo), hi)
+        uu[i][0], uu[i][1] = vc, wc
+        X, Y, psi, v, w = (
+            X + dt * v * math.cos(psi),
+            Y + dt * v * math.sin(psi),
+            psi + dt * w,
+            v + dt * (-v / tv + vc / tv),
+            w + dt * (-w / tw + wc / tw),
+        )
+        rows.append([X, Y, psi, v, w])
+    return np.array(uu, dtype=float).reshape(n, 2), np.array(rows, dtype=float)
 
-    name = "ipopt"
+
+def reach_bound(x0: FloatArray, cfg: PlannerConfig) -> float:
+    """The largest speed |v_i| any feasible rollout from x0 can have (m/s): the lag of (4) keeps v_i a convex
+    combination of v_0 and commands in [v_min, v_max] (dt <= tau_v is validated), so after i steps the robot
+    is within i dt of this speed times i from p_0."""
+    return max(abs(float(x0[3])), abs(cfg.v_max), abs(cfg.v_min))
+
+
+# --------------------------------------------------------------------------------------------- map window
+class ReachWindow:
+    """The map term's table: R = alpha p~ + beta D + gamma U of (16)-(18) on the nodes of a square window
+    around the robot, for the bilinear interpolant of the NLP.
+
+    Node spacing h = grid resolution / 2; the even nodes are cell centres, the odd ones midpoints between
+    them. The window is centred on the cell of the robot and its half width covers the distance
+    v_max N dt the robot can drive within the horizon plus ``margin`` (the table is the same for every
+    position of the robot inside a cell, up to the shift). p~ is the occupancy p_k(c) blurred by a Gaussian
+    of one cell (``mode="nearest"``, the grid edge value continuing outside), linearly interpolated at the
+    midpoints: exactly the smooth occupancy interpolant of the cell centres. D and U are exact at every
+    node (``map_gaussian_nodes``). Without a grid the occupancy is the prior p_0."""
+
+    def __init__(self, cfg: PlannerConfig, margin: float = 0.4) -> None:
+        self.cfg = cfg
+        self.h = cfg.grid.resolution / 2.0
+        reach = max(cfg.v_max, abs(cfg.v_min)) * cfg.prediction_horizon * cfg.dt + margin
+        self.cells = int(math.ceil(reach / cfg.grid.resolution))  # half width in cells
+        self.nodes = 4 * self.cells + 1  # per axis
+        self._kernels: dict[tuple[int, int, int], tuple[FloatArray, int, int]] = {}
+
+    def _frame(self, data: ProblemData) -> tuple[float, float, float]:
+        if data.occupancy is not None:
+            return data.occupancy.origin[0], data.occupancy.origin[1], data.occupancy.resolution
+        gc = self.cfg.grid
+        return gc.origin[0], gc.origin[1], gc.resolution
+
+    def corner(self, data: ProblemData) -> tuple[int, int, float, float]:
+        """(ix0, iy0, x0, y0): the cell index and the centre of the window's lower-left cell (node 0)."""
+        ox, oy, res = self._frame(data)
+        ix0 = int(math.floor((data.x0[0] - ox) / res)) - self.cells
+        iy0 = int(math.floor((data.x0[1] - oy) / res)) - self.cells
+        return ix0, iy0, ox + (ix0 + 0.5) * res, oy + (iy0 + 0.5) * res
+
+    def _kernel(self, i0: int, k: int, n: int) -> tuple[FloatArray, int, int]:
+        """Blur matrix (k, c1 - c0) of the window cells i0 .. i0 + k - 1 over the grid cells c0 .. c1 - 1."""
+        key = (i0, k, n)
+        hit = self._kernels.get(key)
+        if hit is not None:
+            return hit
+        w = _BLUR_WEIGHTS
+        rad = (w.size - 1) // 2
+        cells = np.clip(np.arange(i0, i0 + k), 0, n - 1)
+        c0 = max(0, int(cells[0]) - rad)
+        c1 = min(n, int(cells[-1]) + rad + 1)
+        src = np.clip(cells[:, None] + np.arange(-rad, rad + 1)[None, :], 0, n - 1) - c0  # (k, taps)
+        mat = np.zeros((k, c1 - c0))
+        np.add.at(mat, (np.repeat(np.arange(k), w.size), src.ravel()), np.tile(w, k))
+        if len(self._kernels) > 4096:
+            self._kernels.clear()
+        self._kernels[key] = (mat, c0, c1)
+        return mat, c0, c1
+
+    def values(self, data: ProblemData) -> tuple[tuple[float, float], FloatArray]:
+        """(origin = node 0 in world coordinates (m), table (nodes, nodes) indexed [iy, ix]) for ``data``."""
+        r = self.cfg.risk
+        ix0, iy0, wx0, wy0 = self.corner(data)
+        ax = self.h * np.arange(self.nodes)
+        table = map_gaussian_nodes(wx0 + ax, wy0 + ax, data, self.cfg)
+        if r.alpha:
+            table += r.alpha * self._occupancy(data, ix0, iy0)
+        return (wx0, wy0), table
+
+    def _occupancy(self, data: ProblemData, ix0: int, iy0: int) -> FloatArray:
+        og = data.occupancy
+        k = 2 * self.cells + 1  # cells per axis
+        if og is None:
+            return np.full((self.nodes, self.nodes), self.cfg.grid.prior)
+        ny, nx = og.shape
+        # the blurred cells of the window, c = Ky P Kx^T: row i of K holds the weights of the Gaussian kernel
+        # of one cell (scipy's, truncated at 4 sigma) of the window cell i (clipped into the grid) over the
+        # grid cells, with mode="nearest" at the grid edge; equal to gaussian_filter(P, 1, mode="nearest")
+        # on those cells
+        ky, y0, y1 = self._kernel(iy0, k, ny)
+        kx, x0, x1 = self._kernel(ix0, k, nx)
+        c = ky @ og.probabilities[y0:y1, x0:x1] @ kx.T  # (k, k) cell centres of the window
+        out = np.empty((self.nodes, self.nodes))
+        out[0::2, 0::2] = c
+        out[1::2, 0::2] = 0.5 * (c[:-1] + c[1:])
+        out[0::2, 1::2] = 0.5 * (c[:, :-1] + c[:, 1:])
+        out[1::2, 1::2] = 0.25 * (c[:-1, :-1] + c[1:, :-1] + c[:-1, 1:] + c[1:, 1:])
+        return out
+
+
+# --------------------------------------------------------------------------------------------- codegen
+def codegen_cache_dir(cfg: PlannerConfig | None = None) -> Path:
+    """Folder of the compiled NLPs: ``solver.codegen_dir``, else $RISKMPC_CACHE_DIR, else
+    $XDG_CACHE_HOME/riskmpc/codegen (~/.cache/riskmpc/codegen)."""
+    if cfg is not None and cfg.solver.codegen_dir:
+        return Path(cfg.solver.codegen_dir).expanduser()
+    env = os.environ.get("RISKMPC_CACHE_DIR")
+    if env:
+        return Path(env).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "riskmpc" / "codegen"
+
+
+def _compiler() -> str | None:
+    for cc in (os.environ.get("CC"), "gcc", "cc", "clang"):
+        if cc and shutil.which(cc):
+            return cc
+    return None
+
+
+class _Compiled:
+    """Compiles C source to the shared library ``target`` in a background thread. The compiler runs as a
+    separate process in its own session, through a shell that renames the result into place atomically, so the
+    library appears even if this process exits first; a ``.lock`` file (stale after an hour) keeps other
+    processes from compiling the same library at the same time. The CasADi virtual machine keeps solving
+    until the library is ready."""
+
+    STALE_S = 3600.0
+
+    def __init__(self, source: Callable[[], str], target: Path, compiler: str) -> None:
+        """``source`` generates the C code (in the background thread too: building the compact NLP and its
+        derivatives takes a few hundred milliseconds, of which the main thread only loses the GIL slices)."""
+        self.target = target
+        self.error: str | None = None
+        self.done = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(source, compiler), daemon=True)
+        self._thread.start()
+
+    @classmethod
+    def cleanup(cls, folder: Path) -> None:
+        """Remove temporary files and locks of compilations that are older than ``STALE_S``."""
+        now = time.time()
+        for pattern in ("*.c", "*.tmp", "*.lock"):
+            for f in folder.glob(pattern):
+                try:
+                    if now - f.stat().st_mtime > cls.STALE_S:
+                        f.unlink()
+                except OSError:
+                    pass
+
+    def _run(self, source: Callable[[], str], compiler: str) -> None:
+        stem = self.target.with_suffix("")
+        lock = Path(f"{stem}.lock")
+        try:
+            self.target.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+                os.close(fd)
+            except FileExistsError:  # another process compiles this library: wait for it
+                deadline = time.time() + self.STALE_S
+                while lock.exists() and not self.target.exists() and time.time() < deadline:
+                    time.sleep(0.5)
+                if not self.target.exists():
+                    self.error = "another process was compiling this solver and did not finish"
+                return
+            src = Path(f"{stem}.{os.getpid()}.c")
+            tmp = Path(f"{stem}.{os.getpid()}.so.tmp")
+            try:
+                text = source()
+            except RuntimeError as exc:
+                self.error = f"code generation failed: {exc}"
+                lock.unlink(missing_ok=True)
+                return
+            src.write_text(text)
+            script = (
+                '"$0" -O2 -fPIC -shared -x c "$1" -o "$2" -lm && mv -f "$2" "$3"; st=$?; rm -f "$1" "$2" "$4"; '
+                "exit $st"
+            )
+            proc = subprocess.run(
+                ["sh", "-c", script, compiler, str(src), str(tmp), str(self.target), str(lock)],
+                capture_output=True, text=True, timeout=self.STALE_S, start_new_session=True,
+            )
+            if proc.returncode != 0 or not self.target.exists():
+                self.error = f"{compiler} failed: {proc.stderr.strip()[:400]}"
+        except (OSError, subprocess.SubprocessError) as exc:
+            self.error = f"compilation failed: {exc}"
+            lock.unlink(missing_ok=True)
+        finally:
+            self.done.set()
+
+
+# --------------------------------------------------------------------------------------------- stage NLP
+@dataclass(frozen=True)
+class _Layout:
+    """Sizes of one stage-wise NLP: horizon n, control horizon nc, risk slots jc, safety-constraint slots kc
+    per step (shared by moving obstacles and static points), window nodes per axis, slack on (1) or off (0)."""
+
+    n: int
+    nc: int
+    jc: int
+    kc: int
+    nodes: int
+    ns: int
+
+    @property
+    def nxs(self) -> int:  # [X, Y, psi, v, w, v_cmd_prev, w_cmd_prev, (S)]
+        return 7 + self.ns
+
+    @property
+    def nus(self) -> int:  # [v_cmd, w_cmd, (S of the next stage)]
+        return 2 + self.ns
+
+
+class _StageNlp:
+    """The symbolic stage-wise NLP of one layout, its solver, bounds and the index maps for warm starts."""
+
+    def __init__(self, cfg: PlannerConfig, lay: _Layout, window: ReachWindow, plugin: str, calls: bool = False) -> None:
+        """``calls``: the per-step obstacle terms become CasADi functions called at every step (compact C
+        code for the compiled library; slower in the virtual machine). Same NLP either way."""
+        self.cfg, self.lay, self.plugin, self.window = cfg, lay, plugin, window
+        r, w = cfg.risk, cfg.weights
+        n, nc, ns = lay.n, lay.nc, lay.ns
+        nxs, nus = lay.nxs, lay.nus
+        ops = rk.CasadiOps
+        kappa = rk.chance_quantile(r.chance_epsilon)
+        X = [ca.SX.sym(f"x{k}", nxs) for k in range(n + 1)]
+        U = [ca.SX.sym(f"u{k}", nus) for k in range(n)]
+        goal = ca.SX.sym("goal", 3)  # X_ref, Y_ref, psi_ref
+        risk_p = ca.SX.sym("risk", 5 * lay.jc, n)  # per slot: mx, my, sqrt_lambda, d_safe, mask
+        cons_p = ca.SX.sym("cons", 7 * lay.kc * ns, n)  # per slot: mx, my, cov_a, cov_b, cov_d, sqrt_lambda, d_safe
+        wpos = ca.SX.sym("wpos", 2)
+        table = ca.SX.sym("table", lay.nodes * lay.nodes)
+        params = ca.vertcat(goal, ca.vec(risk_p), ca.vec(cons_p), wpos, table)
+        axis = (window.h * np.arange(lay.nodes)).tolist()
+        interp = ca.interpolant("reach_window", "linear", [axis, axis])
+        q, p_w, r_w, s_w = w.Q, w.P, w.R, w.S
+        tv, tw, dt = cfg.tau_v, cfg.tau_w, cfg.dt
+        # The obstacle terms of one step are functions of the position only; as CasADi functions that are
+        # called (never inlined) at every step, their code and derivatives exist once, not N times.
+        px_s, py_s = ca.SX.sym("px"), ca.SX.sym("py")
+        rp_s = ca.SX.sym("rp", 5 * lay.jc)
+        risk_sum: Any = 0
+        for j in range(lay.jc):
+            b = 5 * j
+            risk_sum += rp_s[b + 4] * rk.collision_risk(
+                ops, px_s - rp_s[b], py_s - rp_s[b + 1], rp_s[b + 2], rp_s[b + 3], k_sigma=r.k_sigma,
+                epsilon=r.epsilon, c_max=r.c_max, influence_distance=r.influence_distance, smooth=True,
+            )
+        fopts = {"never_inline": True} if calls else {}
+        risk_fun = ca.Function("step_risk", [px_s, py_s, rp_s], [risk_sum], fopts)
+        cp_s = ca.SX.sym("cp", 7 * lay.kc)
+        margins_s = [
+            rk.safety_margin(
+                ops, px_s - cp_s[b], py_s - cp_s[b + 1], cp_s[b + 2], cp_s[b + 3], cp_s[b + 4], cp_s[b + 5],
+                cp_s[b + 6], mode=r.constraint if ns else "inflated", k_sigma=r.k_sigma, kappa=kappa, smooth=True,
+            )
+            for b in range(0, 7 * lay.kc, 7)
+        ]
+        margin_fun = ca.Function("step_margins", [px_s, py_s, cp_s], [ca.vertcat(*margins_s)], fopts)
+        terms: dict[str, Any] = {k: 0 for k in ("tracking", "control", "smoothness", "terminal", "risk", "map")}
+        safety: Any = 0
+        slack_sum: Any = 0
+        g: list[Any] = []
+        lbg: list[float] = []
+        ubg: list[float] = []
+        eq: list[bool] = []
+        rows: dict[str, list[tuple[int, int]]] = {"dyn": [], "acc": [], "hold": [], "safe": []}
+        ng: list[int] = []
+
+        def add(expr: Any, lo: float, hi: float) -> None:
+            g.append(expr)
+            lbg.append(lo)
+            ubg.append(hi)
+            eq.append(lo == hi)
+
+        def safety_rows(k: int) -> None:
+            """g_ij + S_k >= 0 at stage k >= 1 (29)/(30); also the exact penalty of the diagnostics."""
+            nonlocal safety
+            xk = X[k]
+            px, py, s = xk[0], xk[1], xk[7]
+            # a static point is a slot with zero covariance (see parameters())
+            mv = margin_fun(px, py, cons_p[:, k - 1])
+            margins = [mv[i] for i in range(lay.kc)]
+            start = len(g)
+            for gm in margins:
+                add(gm + s, 0.0, math.inf)
+            rows["safe"].append((start, len(g)))
+            worst = margins[0]
+            for gm in margins[1:]:
+                worst = ca.fmin(worst, gm)
+            safety += r.slack_weight * ca.fmax(0, -worst)
+
+        for k in range(n):
+            xk, uk = X[k], U[k]
+            nxt = [
+                xk[0] + dt * xk[3] * ca.cos(xk[2]),
+                xk[1] + dt * xk[3] * ca.sin(xk[2]),
+                xk[2] + dt * xk[4],
+                xk[3] + dt * (-xk[3] + uk[0]) / tv,
+                xk[4] + dt * (-xk[4] + uk[1]) / tw,
+                uk[0],
+                uk[1],
+            ] + ([uk[2]] if ns else [])
+            start = len(g)
+            for i in range(nxs):
+                add(X[k + 1][i] - nxt[i], 0.0, 0.0)
+            rows["dyn"].append((start, len(g)))
+            start_path = len(g)
+            start = len(g)
+            add((uk[1] - xk[4]) / tw, -cfg.angular_accel_max, cfg.angular_accel_max)  # (28)
+            rows["acc"].append((start, len(g)))
+            if k >= nc:  # control horizon: u_k = u_{k-1}
+                start = len(g)
+                add(uk[0] - xk[5], 0.0, 0.0)
+                add(uk[1] - xk[6], 0.0, 0.0)
+                rows["hold"].append((start, len(g)))
+            if k >= 1 and ns:
+                safety_rows(k)
+            ng.append(len(g) - start_path)
+            # costs of stage k: control and smoothness on u_k (Delta u_0 = u_0 - u_{k-1}, eq. (26))
+            terms["control"] += r_w[0] * uk[0] ** 2 + r_w[1] * uk[1] ** 2
+            terms["smoothness"] += s_w[0] * (uk[0] - xk[5]) ** 2 + s_w[1] * (uk[1] - xk[6]) ** 2
+            # costs at x_{k+1}: tracking (7), risk (23)-(25), map (27), slack
+            xn = X[k + 1]
+            ex, ey = xn[0] - goal[0], xn[1] - goal[1]
+            eps2 = rk.heading_error_sq(ops, xn[2], goal[2], smooth=True)
+            terms["tracking"] += q[0] * ex**2 + q[1] * ey**2 + q[2] * eps2
+            if k == n - 1:
+                terms["terminal"] = p_w[0] * ex**2 + p_w[1] * ey**2 + p_w[2] * eps2
+            terms["risk"] += w.risk * risk_fun(xn[0], xn[1], risk_p[:, k])
+            terms["map"] += w.risk * w.map * interp(ca.vertcat(xn[0] - wpos[0], xn[1] - wpos[1]), table)
+            if ns:
+                slack_sum += xn[7]
+        start_path = len(g)
+        if ns:
+            safety_rows(n)
+        ng.append(len(g) - start_path)
+        z_parts: list[Any] = []
+        for k in range(n):
+            z_parts += [X[k], U[k]]
+        z_parts.append(X[n])
+        z = ca.vertcat(*z_parts)
+        total = sum(terms.values()) + r.slack_weight * slack_sum
+        gg = ca.vertcat(*g)
+        self.nz = int(z.shape[0])
+        self.ng_total = int(gg.shape[0])
+        self.lbg, self.ubg = np.array(lbg), np.array(ubg)
+        self.rows = rows
+        self.stride = nxs + nus
+        lbx = np.full(self.nz, -np.inf)
+        ubx = np.full(self.nz, np.inf)
+        for k in range(n):
+            o = k * self.stride + nxs
+            lbx[o : o + 2] = (cfg.v_min, -cfg.w_max)
+            ubx[o : o + 2] = (cfg.v_max, cfg.w_max)
+            if ns:
+                lbx[o + 2] = 0.0
+        self.lbx, self.ubx = lbx, ubx
+        self.cost_fun = ca.Function("costs", [z, params], [ca.vertcat(*terms.values(), safety)])
+        nlp = {"x": z, "p": params, "f": total, "g": gg}
+        sc = cfg.solver
+        self.max_iter = sc.max_iter
+        if plugin == "ipopt":
+            opts: dict[str, Any] = {
+                "ipopt.print_level": 0,
+                "ipopt.sb": "yes",
+                "print_time": False,
+                "ipopt.max_iter": sc.max_iter,
+                "ipopt.tol": sc.tolerance,
+                "ipopt.acceptable_tol": 1e-2,
+                "ipopt.acceptable_iter": 5,
+                "ipopt.max_wall_time": sc.max_solve_ms / 1000.0,
+                "ipopt.warm_start_init_point": "yes",
+                "ipopt.warm_start_bound_push": 1e-6,
+                "ipopt.warm_start_mult_bound_push": 1e-6,
+                "ipopt.mu_init": 1e-2,
+                "ipopt.linear_solver": "mumps",
+                "error_on_fail": False,
+            }
+            opts.update({f"ipopt.{k}": v for k, v in sc.ipopt_options.items()})
+        elif plugin == "fatrop":
+            fopts: dict[str, Any] = {
+                "print_level": 0,
+                "max_iter": sc.max_iter,
+                "tol": sc.tolerance,
+                "tol_acceptable": 1e-2,
+                "acceptable_iter": 5,
+                "mu_init": 1e-2,
+            }
+            fopts.update(sc.fatrop_options)
+            opts = {
+                "structure_detection": "manual",
+                "N": n,
+                "nx": [nxs] * (n + 1),
+                "nu": [nus] * n + [0],
+                "ng": ng,
+                "equality": eq,
+                "fatrop": fopts,
+                "print_time": False,
+                "error_on_fail": False,
+            }
+        else:
+            raise ValueError(f"unknown NLP solver plugin {plugin!r}")
+        self.opts = opts
+        self.nlp = nlp
+        self.np = int(params.shape[0])
+        self.compiled = False
+        self.library: Path | None = None
+        self._bind(ca.nlpsol(f"riskmpc_{plugin}", plugin, nlp, opts))
+        self._compile: _Compiled | None = None
+        self._key: str | None = None
+
+    def _bind(self, solver: Any) -> None:
+        """Use ``solver`` through a CasADi FunctionBuffer on preallocated NumPy arrays: a call then costs
+        microseconds instead of the ~0.1 us per element of converting arrays to and from DM."""
+        self.solver = solver
+        self.args = {
+            "x0": np.zeros(self.nz), "p": np.zeros(self.np), "lbx": self.lbx.copy(), "ubx": self.ubx.copy(),
+            "lbg": self.lbg.copy(), "ubg": self.ubg.copy(), "lam_x0": np.zeros(self.nz),
+            "lam_g0": np.zeros(self.ng_total),
+        }
+        self.res = {"x": np.zeros(self.nz), "f": np.zeros(1), "g": np.zeros(self.ng_total),
+                    "lam_x": np.zeros(self.nz), "lam_g": np.zeros(self.ng_total)}
+        buf, trigger = solver.buffer()
+        names_in, names_out = solver.name_in(), solver.name_out()
+        for name, arr in self.args.items():
+            buf.set_arg(names_in.index(name), memoryview(arr))
+        for name, arr in self.res.items():
+            buf.set_res(names_out.index(name), memoryview(arr))
+        self._buf, self._trigger = buf, trigger
+
+    def set_max_iter(self, max_iter: int) -> None:
+        """Rebuild the solver (from the compiled library when there is one) with another iteration limit."""
+        opts = dict(self.opts)
+        if self.plugin == "fatrop":
+            opts["fatrop"] = dict(opts["fatrop"], max_iter=int(max_iter))
+        else:
+            opts["ipopt.max_iter"] = int(max_iter)
+        source: Any = str(self.library) if self.compiled and self.library is not None else self.nlp
+        self._bind(ca.nlpsol(f"riskmpc_{self.plugin}", self.plugin, source, opts))
+        self.opts, self.max_iter = opts, int(max_iter)
+
+    def call(self) -> dict[str, Any]:
+        """Solve with the values in ``self.args``; results in ``self.res``; returns the solver statistics."""
+        self._trigger()
+        return dict(self._buf.stats())
+
+    # ------------------------------------------------------------------ codegen
+    def cache_key(self) -> str:
+        """sha256 of everything the generated C depends on: CasADi version, plugin, options, the NLP (the
+        compiled variant with called step functions is a deterministic rewrite of this one)."""
+        if self._key is None:
+            h = hashlib.sha256()
+            # the solver's options (tolerances, iteration limits) do not change the generated functions
+            h.update(f"{_FORMULATION}|calls|{ca.__version__}|{self.plugin}".encode())
+            h.update(ca.Function("nlp", [self.nlp["x"], self.nlp["p"]], [self.nlp["f"], self.nlp["g"]]).serialize()
+                     .encode())
+            self._key = h.hexdigest()[:24]
+        return self._key
+
+    def try_load(self, cache: Path) -> bool:
+        """Use the compiled library if it is in the cache (returns whether the solver is now compiled)."""
+        if self.compiled:
+            return True
+        if self._compile is not None and not self._compile.done.is_set():
+            return False
+        lib = cache / f"riskmpc_{self.plugin}_{self.cache_key()}.so"
+        if lib.is_file():
+            try:
+                self._bind(ca.nlpsol(f"riskmpc_{self.plugin}", self.plugin, str(lib), self.opts))
+                self.compiled = True
+                self.library = lib
+            except RuntimeError:  # a stale or broken library: drop it and stay on the virtual machine
+                lib.unlink(missing_ok=True)
+        return self.compiled
+
+    def start_compile(self, cache: Path) -> str | None:
+        """Generate the C code of the solver's functions and compile it in the background. Returns an error
+        message if that is impossible (no compiler), else None."""
+        if self.compiled or self._compile is not None:
+            return self._compile.error if self._compile is not None else None
+        cc = _compiler()
+        if cc is None:
+            return "no C compiler found (set CC); using the CasADi virtual machine"
+        cache.mkdir(parents=True, exist_ok=True)
+        _Compiled.cleanup(cache)
+        lib = cache / f"riskmpc_{self.plugin}_{self.cache_key()}.so"
+
+        def source() -> str:
+            compact = _StageNlp(self.cfg, self.lay, self.window, self.plugin, calls=True)
+            gen = ca.CodeGenerator(f"riskmpc_{self.plugin}")
+            gen.add(compact.solver.oracle())  # "nlp": (x, p) -> (f, g), as generate_dependencies writes it
+            for name in compact.solver.get_function():  # nlp_f, nlp_g, nlp_grad_f, nlp_jac_g, nlp_hess_l, ...
+                gen.add(compact.solver.get_function(name))
+            return str(gen.dump())
+
+        self._compile = _Compiled(source, lib, cc)
+        return None
+
+    def wait(self, timeout: float | None = None) -> bool:
+        if self._compile is not None:
+            self._compile.done.wait(timeout)
+        return self._compile is None or self._compile.done.is_set()
+
+    @property
+    def compile_error(self) -> str | None:
+        return self._compile.error if self._compile is not None else None
+
+
+class _GradientSolver:
+    """Shared implementation of the gradient-based solvers (see the module docstring)."""
+
+    name = "gradient"
+    plugin = "ipopt"
 
     def __init__(self, cfg: PlannerConfig, obstacle_capacity: int = 8, static_capacity: int | None = None) -> None:
         self.cfg = cfg
         self.n = cfg.prediction_horizon
         self.nc = cfg.horizon_control
-        self._obstacle_capacity = max(1, obstacle_capacity)
-        self._static_capacity = cfg.risk.static_points if static_capacity is None else static_capacity
-        self._grid_key: tuple[Any, ...] | None = None
-        self._solver: Any = None
+        self._obstacle_capacity = max(1, int(obstacle_capacity))
+        self._static_capacity = cfg.risk.static_points if static_capacity is None else int(static_capacity)
+        self._use_slack = cfg.risk.constraint != "none"
+        self.window = ReachWindow(cfg)
+        self._nlps: dict[_Layout, _StageNlp] = {}
+        self._nlp: _StageNlp | None = None
+        self._solves: dict[_Layout, int] = {}
+        self._reference: dict[Any, Any] = {}
         self.builds = 0
+        self.codegen_error: str | None = None
+        self._kappa = rk.chance_quantile(cfg.risk.chance_epsilon)
+        self._dropped = 0
+        self._t_iter = 0.0  # s, estimate of the time of one iteration (see _budget_iterations)
+        self._t_setup = 0.0  # s, estimate of the time before the solver call
+        self.last_stats: dict[str, Any] = {}
 
-    # ------------------------------------------------------------------ build
-    def _formulate(self, grid_key: tuple[Any, ...], smooth: bool) -> dict[str, Any]:
-        """Symbolic NLP: decision vector, parameters, the cost terms of (26)-(27), constraints (28)-(30)."""
-        cfg, n, nc = self.cfg, self.n, self.nc
-        jc, mc = self._obstacle_capacity, self._static_capacity
-        r, w = cfg.risk, cfg.weights
-        ops = rk.CasadiOps
-        X = ca.SX.sym("X", 5, n + 1)
-        Uc = ca.SX.sym("U", 2, nc)
-        U = ca.horzcat(*[Uc[:, min(i, nc - 1)] for i in range(n)])
-        use_slack = r.constraint != "none"
-        S = ca.SX.sym("S", n if use_slack else 0)
-        # parameters
-        x0 = ca.SX.sym("x0", 5)
-        u_prev = ca.SX.sym("u_prev", 2)
-        goal = ca.SX.sym("goal", 2)
-        psi_ref = ca.SX.sym("psi_ref")
-        obs = ca.SX.sym("obs", 6 * n, jc)  # per step: mx, my, cov_a, cov_b, cov_d, sqrt_lambda
-        obs_r = ca.SX.sym("obs_r", 2, jc)  # radius, mask
-        st = ca.SX.sym("static", 4, mc)  # x, y, radius, mask
-        (ox, oy, res, ny, nx) = grid_key
-        occ = ca.SX.sym("occ", nx * ny)
-        xs = (ox + (np.arange(nx) + 0.5) * res).tolist()
-        ys = (oy + (np.arange(ny) + 0.5) * res).tolist()
-        occ_fun = ca.interpolant("occupancy", "linear", [xs, ys])
-        params = ca.vertcat(x0, u_prev, goal, psi_ref, ca.vec(obs), ca.vec(obs_r), ca.vec(st), occ)
-
-        q, p_w, r_w, s_w = w.Q, w.P, w.R, w.S
-        kappa = rk.chance_quantile(r.chance_epsilon)
-        cost_terms: dict[str, Any] = {k: 0 for k in ("tracking", "control", "smoothness", "terminal", "risk", "map")}
-        safety_exact: Any = 0
-        g: list[Any] = [X[:, 0] - x0]
-        lbg: list[float] = [0.0] * 5
-        ubg: list[float] = [0.0] * 5
-        tv, tw, dt = cfg.tau_v, cfg.tau_w, cfg.dt
-        for i in range(n):
-            xi, ui = X[:, i], U[:, i]
-            nxt = ca.vertcat(
-                xi[0] + dt * xi[3] * ca.cos(xi[2]),
-                xi[1] + dt * xi[3] * ca.sin(xi[2]),
-                xi[2] + dt * xi[4],
-                xi[3] + dt * (-xi[3] + ui[0]) / tv,
-                xi[4] + dt * (-xi[4] + ui[1]) / tw,
-            )
-            g.append(X[:, i + 1] - nxt)
-            lbg += [0.0] * 5
-            ubg += [0.0] * 5
-            g.append((ui[1] - xi[4]) / tw)  # angular acceleration (28)
-            lbg.append(-cfg.angular_accel_max)
-            ubg.append(cfg.angular_accel_max)
-            # stage costs at x_{i+1}
-            xn = X[:, i + 1]
-            ex, ey = xn[0] - goal[0], xn[1] - goal[1]
-            eps2 = rk.heading_error_sq(ops, xn[2], psi_ref, smooth=smooth)
-            cost_terms["tracking"] += q[0] * ex**2 + q[1] * ey**2 + q[2] * eps2
-            cost_terms["control"] += r_w[0] * ui[0] ** 2 + r_w[1] * ui[1] ** 2
-            du = ui - (u_prev if i == 0 else U[:, i - 1])
-            cost_terms["smoothness"] += s_w[0] * du[0] ** 2 + s_w[1] * du[1] ** 2
-            if i == n - 1:
-                cost_terms["terminal"] = p_w[0] * ex**2 + p_w[1] * ey**2 + p_w[2] * eps2
-            risk_i = 0
-            margins_i: list[Any] = []
-            map_i = r.alpha * occ_fun(ca.vertcat(xn[0], xn[1]), occ)
-            for j in range(jc):
-                base = 6 * i
-                mx, my = obs[base, j], obs[base + 1, j]
-                ca_, cb_, cd_, sl = obs[base + 2, j], obs[base + 3, j], obs[base + 4, j], obs[base + 5, j]
-                rad, mask = obs_r[0, j], obs_r[1, j]
-                ds = rk.safe_distance(cfg.robot_radius, rad, r.d_margin)
-                dx, dy = xn[0] - mx, xn[1] - my
-                risk_i += mask * rk.collision_risk(
-                    ops, dx, dy, sl, ds, k_sigma=r.k_sigma, epsilon=r.epsilon, c_max=r.c_max,
-                    influence_distance=r.influence_distance, smooth=smooth,
-                )
-                for ii in range(n):  # D and U sum over every predicted step of every obstacle (17)-(18)
-                    b2 = 6 * ii
-                    map_i += mask * rk.map_gaussian_risk(
-                        ops, xn[0], xn[1], obs[b2, j], obs[b2 + 1, j], obs[b2 + 5, j] ** 2,
-                        beta=r.beta, gamma=r.gamma, sigma_d=r.sigma_d, sigma_u=r.sigma_u,
-                    )
-                if use_slack:
-                    gm = rk.safety_margin(
-                        ops, dx, dy, ca_, cb_, cd_, sl, ds, mode=r.constraint, k_sigma=r.k_sigma, kappa=kappa,
-                        smooth=smooth,
-                    )
-                    margins_i.append(mask * gm + (1 - mask) * 1e6)
-                    g.append(mask * gm + S[i])
-                    lbg.append(0.0)
-                    ubg.append(math.inf)
-            if use_slack:
-                for m in range(mc):
-                    dsm = rk.safe_distance(cfg.robot_radius, st[2, m], r.d_margin)
-                    gm = rk.distance(ops, xn[0] - st[0, m], xn[1] - st[1, m], smooth) - dsm
-                    margins_i.append(st[3, m] * gm + (1 - st[3, m]) * 1e6)
-                    g.append(st[3, m] * gm + S[i])
-                    lbg.append(0.0)
-                    ubg.append(math.inf)
-            cost_terms["risk"] += w.risk * risk_i
-            cost_terms["map"] += w.risk * w.map * map_i
-            if margins_i:  # the exact penalty max(0, -min_j g_ij) that the slack S_i takes at the optimum
-                worst = margins_i[0]
-                for gm_ in margins_i[1:]:
-                    worst = ca.fmin(worst, gm_)
-                safety_exact += r.slack_weight * ca.fmax(0, -worst)
-        z = ca.vertcat(ca.vec(X), ca.vec(Uc), S)
-        return {"z": z, "params": params, "terms": cost_terms, "g": g, "lbg": lbg, "ubg": ubg, "S": S,
-                "safety": safety_exact, "use_slack": use_slack}
-
-    def _build(self, grid_key: tuple[Any, ...]) -> None:
-        cfg, n, nc = self.cfg, self.n, self.nc
-        f = self._formulate(grid_key, smooth=True)
-        z, params, cost_terms, g, lbg, ubg, S = (f[k] for k in ("z", "params", "terms", "g", "lbg", "ubg", "S"))
-        use_slack = f["use_slack"]
-        slack_cost = cfg.risk.slack_weight * ca.sum1(S) if use_slack else 0
-        total = sum(cost_terms.values()) + slack_cost
-        nlp = {"x": z, "p": params, "f": total, "g": ca.vertcat(*g)}
-        opts = {
-            "ipopt.print_level": 0,
-            "ipopt.sb": "yes",
-            "print_time": False,
-            "ipopt.max_iter": cfg.solver.max_iter,
-            "ipopt.tol": cfg.solver.tolerance,
-            "ipopt.acceptable_tol": 1e-2,
-            "ipopt.acceptable_iter": 5,
-            "ipopt.max_wall_time": cfg.solver.max_solve_ms / 1000.0,
-            "ipopt.warm_start_init_point": "yes",
-            "ipopt.warm_start_bound_push": 1e-6,
-            "ipopt.warm_start_mult_bound_push": 1e-6,
-            "ipopt.mu_init": 1e-2,
-            "ipopt.linear_solver": "mumps",
-            "error_on_fail": False,
-        }
-        opts.update({f"ipopt.{k}": v for k, v in cfg.solver.ipopt_options.items()})
-        self._solver = ca.nlpsol("riskmpc", "ipopt", nlp, opts)
-        self._cost_fun = ca.Function("costs", [z, params], [ca.vertcat(*cost_terms.values(), f["safety"])])
-        self._exact_cost_fun: Any = None
-        nz = z.shape[0]
-        lbx = -np.inf * np.ones(nz)
-        ubx = np.inf * np.ones(nz)
-        u_off = 5 * (n + 1)
-        for i in range(nc):
-            lbx[u_off + 2 * i] = cfg.v_min
-            ubx[u_off + 2 * i] = cfg.v_max
-            lbx[u_off + 2 * i + 1] = -cfg.w_max
-            ubx[u_off + 2 * i + 1] = cfg.w_max
-        if use_slack:
-            lbx[u_off + 2 * nc :] = 0.0
-        self._lbx, self._ubx = lbx, ubx
-        self._lbg, self._ubg = np.array(lbg), np.array(ubg)
-        self._grid_key = grid_key
-        self._nz = nz
-        self._use_slack = use_slack
-        self.builds += 1
-
-    def _grid(self, data: ProblemData, smooth: bool = True) -> tuple[tuple[Any, ...], FloatArray]:
-        """Grid geometry and occupancy values for the interpolant. The smooth NLP gets the occupancy blurred
-        by a Gaussian of one cell (a bilinear interpolant of a raw grid has kinks at every cell border that
-        stall IPOPT); the exact variant gets the raw p_k(c)."""
-        if data.occupancy is None:
-            gc = self.cfg.grid
-            nx = max(2, int(round(gc.size[0] / gc.resolution)))
-            ny = max(2, int(round(gc.size[1] / gc.resolution)))
-            return (gc.origin[0], gc.origin[1], gc.resolution, ny, nx), np.full(nx * ny, gc.prior)
-        og = data.occupancy
-        ny, nx = og.shape
-        probs = og.probabilities
-        if smooth:
-            probs = gaussian_filter(probs, sigma=1.0, mode="nearest")
-        return (og.origin[0], og.origin[1], og.resolution, ny, nx), probs.ravel()
-
-    def parameters(self, data: ProblemData, smooth: bool = True) -> tuple[FloatArray, tuple[Any, ...]]:
-        """The NLP parameter vector for ``data`` (building/rebuilding the NLP when needed)."""
-        key, occ = self._grid(data, smooth)
+    # ------------------------------------------------------------------ layout / build
+    def _layout(self, data: ProblemData) -> _Layout:
         j, m = data.num_obstacles, data.num_static
-        rebuild = self._solver is None or key != self._grid_key
         if j > self._obstacle_capacity:
             self._obstacle_capacity = 1 << (j - 1).bit_length()
-            rebuild = True
         if m > self._static_capacity:
             self._static_capacity = m
-            rebuild = True
-        if rebuild:
-            self._build(key)
-        n, jc, mc = self.n, self._obstacle_capacity, self._static_capacity
-        obs = np.zeros((6 * n, jc))
-        obs[0::6, :] = 1e3  # padded obstacles sit far away, masked out
-        obs[1::6, :] = 1e3
-        obs[2::6, :] = obs[4::6, :] = 1e-4
-        obs_r = np.zeros((2, jc))
+        jc = self._obstacle_capacity
+        ns = 1 if self._use_slack else 0
+        kc = min(jc + self._static_capacity, self.cfg.solver.constraint_slots) if ns else 0
+        if kc == 0:
+            ns = 0
+        return _Layout(self.n, self.nc, jc, kc, self.window.nodes, ns)
+
+    def _get(self, lay: _Layout) -> _StageNlp:
+        nlp = self._nlps.get(lay)
+        if nlp is None:
+            nlp = _StageNlp(self.cfg, lay, self.window, self.plugin)
+            self._nlps[lay] = nlp
+            self.builds += 1
+            if self.cfg.solver.codegen:
+                nlp.try_load(codegen_cache_dir(self.cfg))
+        self._nlp = nlp
+        return nlp
+
+    def _maybe_compile(self, nlp: _StageNlp, force: bool = False) -> None:
+        sc = self.cfg.solver
+        if not sc.codegen or nlp.compiled:
+            return
+        cache = codegen_cache_dir(self.cfg)
+        if nlp.try_load(cache):
+            return
+        count = self._solves.get(nlp.lay, 0)
+        if force or count >= sc.codegen_after:
+            err = nlp.start_compile(cache)
+            if err is not None:
+                self.codegen_error = err
+
+    def wait_until_compiled(self, timeout: float | None = None) -> bool:
+        """Compile the current NLP now (if codegen is on) and block until the library is loaded. Returns
+        whether the solver now runs compiled code. For benchmarks; a robot need not call it."""
+        nlp = self._nlp
+        if nlp is None or not self.cfg.solver.codegen:
+            return False
+        self._maybe_compile(nlp, force=True)
+        nlp.wait(timeout)
+        if nlp.compile_error:
+            self.codegen_error = nlp.compile_error
+        return nlp.try_load(codegen_cache_dir(self.cfg))
+
+    @property
+    def compiled(self) -> bool:
+        return self._nlp is not None and self._nlp.compiled
+
+    # ------------------------------------------------------------------ parameters
+    def parameters(self, data: ProblemData, guess: Guess | None = None) -> tuple[FloatArray, _Layout]:
+        """The NLP parameter vector for ``data`` and the layout it belongs to (see the module docstring).
+
+        Safety-constraint slots of step i: every moving obstacle (j, i) and static point m whose constraint
+        can become active (``live``: |c - p_0| - reach_i - d_safe - c_j sqrt(lambda_max) <= 0.25 m, else it
+        holds for every feasible rollout), ranked by the same margin measured from the warm start's position
+        at step i (``guess``; p_0 without one); the ``kc`` most threatening get a slot."""
+        lay = self._layout(data)
+        cfg, r, n = self.cfg, self.cfg.risk, self.n
+        j, m = data.num_obstacles, data.num_static
+        x0 = data.x0
+        risk = np.zeros((n, lay.jc, 5))
+        risk[:, :, 0:2] = _FAR
+        risk[:, :, 3] = 1.0
+        reach = reach_bound(x0, cfg) * cfg.dt * np.arange(1, n + 1)  # (N,) farthest distance after i steps
         if j:
-            sl = data.sqrt_lambda  # (J, N)
-            cov = data.obs_cov
-            obs[0::6, :j] = data.obs_mean[:, :, 0].T
-            obs[1::6, :j] = data.obs_mean[:, :, 1].T
-            obs[2::6, :j] = cov[:, :, 0, 0].T
-            obs[3::6, :j] = 0.5 * (cov[:, :, 0, 1] + cov[:, :, 1, 0]).T
-            obs[4::6, :j] = cov[:, :, 1, 1].T
-            obs[5::6, :j] = sl.T
-            obs_r[0, :j] = data.obs_radius
-            obs_r[1, :j] = 1.0
-        st = np.zeros((4, mc))
-        st[0:2, :] = 1e3
-        if m:
-            st[0, :m] = data.static_xy[:, 0]
-            st[1, :m] = data.static_xy[:, 1]
-            st[2, :m] = data.static_radius
-            st[3, :m] = 1.0
-        p = np.concatenate(
-            [data.x0, data.u_prev, data.goal, [data.psi_ref], obs.ravel(order="F"), obs_r.ravel(order="F"),
-             st.ravel(order="F"), occ]
-        )
-        return p, key
+            mean = np.transpose(data.obs_mean, (1, 0, 2))  # (N, J, 2)
+            sl = data.sqrt_lambda.T  # (N, J)
+            ds = rk.safe_distance(cfg.robot_radius, data.obs_radius, r.d_margin)  # (J,)
+            risk[:, :j, 0:2] = mean
+            risk[:, :j, 2] = sl
+            risk[:, :j, 3] = ds[None, :]
+            risk[:, :j, 4] = 1.0
+        self._dropped = 0
+        cons = np.zeros((n, lay.kc, 7))
+        self._cons = cons
+        cons[:, :, 0:2] = _FAR
+        cons[:, :, 2] = cons[:, :, 4] = 1e-4
+        if lay.kc and j + m:
+            # candidate rows: (N, J + M) of [x, y, cov_a, cov_b, cov_d, sqrt_lambda, d_safe]
+            cand = np.zeros((n, j + m, 7))
+            infl = np.zeros((n, j + m))
+            if j:
+                cov = np.transpose(data.obs_cov, (1, 0, 2, 3))
+                cand[:, :j, 0:2] = mean
+                cand[:, :j, 2] = cov[..., 0, 0]
+                cand[:, :j, 3] = 0.5 * (cov[..., 0, 1] + cov[..., 1, 0])
+                cand[:, :j, 4] = cov[..., 1, 1]
+                cand[:, :j, 5] = sl
+                cand[:, :j, 6] = ds[None, :]
+                c = max(r.k_sigma, self._kappa) if r.constraint == "chance" else r.k_sigma
+                infl[:, :j] = c * sl
+            if m:
+                dsm = rk.safe_distance(cfg.robot_radius, data.static_radius, r.d_margin)
+                cand[:, j:, 0:2] = data.static_xy[None]
+                # zero covariance: the margin of (30) is d - d_safe - kappa 1e-6 (the 1e-12 floor of its sqrt),
+                # compensated here so that a static point's constraint is exactly ||p - x_m|| >= d_safe
+                cand[:, j:, 6] = dsm[None, :] - (self._kappa * 1e-6 if r.constraint == "chance" else 0.0)
+                infl[:, j:] = 0.0
+            d0 = np.hypot(cand[..., 0] - x0[0], cand[..., 1] - x0[1])
+            thresh = cand[..., 6] + infl
+            live = d0 - reach[:, None] - thresh <= 0.25
+            ref = x0[None, :2] if guess is None else np.asarray(guess.states[1:, :2])
+            rank = np.hypot(cand[..., 0] - ref[:, 0:1], cand[..., 1] - ref[:, 1:2]) - thresh
+            rank = np.where(live, rank, np.inf)
+            order = np.argsort(rank, axis=1, kind="stable")[:, : lay.kc]  # (N, <= kc)
+            picked = np.isfinite(np.take_along_axis(rank, order, axis=1))
+            self._dropped = int(np.count_nonzero(live)) - int(np.count_nonzero(picked))
+            order = np.where(picked, order, j + m)
+            order.sort(axis=1)  # stable slots: ascending candidate index
+            ks, slots = np.nonzero(order < j + m)
+            cons[ks, slots] = cand[ks, order[ks, slots]]
+        self._cons = cons
+        (wx0, wy0), table = self.window.values(data)
+        p = np.concatenate([
+            [data.goal[0], data.goal[1], data.psi_ref], risk.ravel(), cons.ravel(), [wx0, wy0], table.ravel(),
+        ])
+        return p, lay
 
-    def pack(self, states: FloatArray, controls: FloatArray, slack: FloatArray | None = None) -> FloatArray:
-        s = np.zeros(self.n if self._use_slack else 0) if slack is None else slack
-        return np.concatenate([states.ravel(), controls[: self.nc].ravel(), s])
+    # ------------------------------------------------------------------ packing
+    def pack(self, lay: _Layout, data: ProblemData, states: FloatArray, controls: FloatArray,
+             slack: FloatArray | None = None) -> FloatArray:
+        """Decision vector [x_0, u_0, ..., x_N] from states (N+1, 5), controls (N, 2), slack (N,) of steps 1..N."""
+        n, nxs, nus = lay.n, lay.nxs, lay.nus
+        z = np.zeros((n + 1, nxs + nus))
+        z[:, 0:5] = states
+        z[0, 5:7] = data.u_prev
+        z[1:, 5:7] = controls
+        z[:n, nxs : nxs + 2] = controls
+        if lay.ns:
+            s = np.zeros(n) if slack is None else np.asarray(slack, dtype=float)
+            z[1:, 7] = s
+            z[:n, nxs + 2] = s
+        return z.ravel()[: self._nlp_nz(lay)]
 
-    def unpack(self, z: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        n, nc = self.n, self.nc
-        states = z[: 5 * (n + 1)].reshape(n + 1, 5)
-        uc = z[5 * (n + 1) : 5 * (n + 1) + 2 * nc].reshape(nc, 2)
-        controls = np.vstack([uc, np.repeat(uc[-1:], n - nc, axis=0)]) if nc < n else uc
-        slack = z[5 * (n + 1) + 2 * nc :]
+    @staticmethod
+    def _nlp_nz(lay: _Layout) -> int:
+        return lay.n * (lay.nxs + lay.nus) + lay.nxs
+
+    def unpack(self, lay: _Layout, z: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        n, nxs, nus = lay.n, lay.nxs, lay.nus
+        full = np.concatenate([z, np.zeros(nus)]).reshape(n + 1, nxs + nus)
+        states = full[:, 0:5].copy()
+        controls = full[:n, nxs : nxs + 2].copy()
+        slack = full[1:, 7].copy() if lay.ns else np.zeros(0)
         return states, controls, slack
 
-    def shift_duals(self, lam_g: FloatArray | None, lam_x: FloatArray | None) -> tuple[
+    def shift_duals(self, nlp: _StageNlp, lam_g: FloatArray | None, lam_x: FloatArray | None) -> tuple[
         FloatArray | None, FloatArray | None
     ]:
-        """Shift IPOPT multipliers by one stage, as the primal warm start is shifted (last stage repeated)."""
-        if lam_g is None or lam_x is None or lam_g.shape != self._lbg.shape or lam_x.shape != self._lbx.shape:
+        """Shift multipliers by one stage, as the primal warm start is shifted (the last stage repeated)."""
+        if lam_g is None or lam_x is None or lam_g.shape != (nlp.ng_total,) or lam_x.shape != (nlp.nz,):
             return None, None
-        n, nc = self.n, self.nc
         g = lam_g.copy()
-        blocks = g[5:].reshape(n, -1)
-        g[5:] = np.vstack([blocks[1:], blocks[-1:]]).ravel()
-        x = lam_x.copy()
-        xs = x[: 5 * (n + 1)].reshape(n + 1, 5)
-        x[: 5 * (n + 1)] = np.vstack([xs[1:], xs[-1:]]).ravel()
-        us = x[5 * (n + 1) : 5 * (n + 1) + 2 * nc].reshape(nc, 2)
-        x[5 * (n + 1) : 5 * (n + 1) + 2 * nc] = np.vstack([us[1:], us[-1:]]).ravel()
-        if self._use_slack:
-            sl = x[5 * (n + 1) + 2 * nc :]
-            x[5 * (n + 1) + 2 * nc :] = np.concatenate([sl[1:], sl[-1:]])
-        return g, x
+        for fam in ("dyn", "acc", "hold", "safe"):
+            blocks = nlp.rows[fam]
+            for a, b in zip(blocks[:-1], blocks[1:], strict=False):
+                if a[1] - a[0] == b[1] - b[0]:
+                    g[a[0] : a[1]] = lam_g[b[0] : b[1]]
+        lay = nlp.lay
+        x = np.concatenate([lam_x, np.zeros(lay.nus)]).reshape(lay.n + 1, -1)
+        shifted = np.vstack([x[1:], x[-1:]])
+        shifted[0, : lay.nxs] = 0.0  # x_0 is fixed by its bounds
+        return g, shifted.ravel()[: nlp.nz]
 
+    # ------------------------------------------------------------------ diagnostics
     def symbolic_costs(
         self, data: ProblemData, states: FloatArray, controls: FloatArray, smooth: bool = True
     ) -> dict[str, float]:
-        """The CasADi cost terms (smooth: those IPOPT minimises; exact: the paper's piecewise forms) at a
-        given trajectory, by the same names as ``evaluate_costs``. For cross-checks and diagnostics."""
-        p, key = self.parameters(data, smooth)
-        if smooth:
-            fun = self._cost_fun
-        else:
-            if self._exact_cost_fun is None:
-                f = self._formulate(key, smooth=False)
-                self._exact_cost_fun = ca.Function(
-                    "costs_exact", [f["z"], f["params"]], [ca.vertcat(*f["terms"].values(), f["safety"])]
-                )
-            fun = self._exact_cost_fun
-        vals = np.asarray(fun(self.pack(states, controls), p)).ravel()
+        """CasADi cost terms at a given trajectory, by the names of ``evaluate_costs``. ``smooth=True``: the
+        terms this solver minimises (its NLP); ``smooth=False``: the paper's exact piecewise forms, built
+        symbolically from the equations of ``riskmpc.planning.risk`` (a cross-check of the NumPy costs)."""
         names = ("tracking", "control", "smoothness", "terminal", "risk", "map", "safety")
+        if smooth:
+            p, lay = self.parameters(data)
+            nlp = self._get(lay)
+            vals = np.asarray(nlp.cost_fun(self.pack(lay, data, states, controls), p)).ravel()
+        else:
+            vals = _reference_costs(self, data, states, controls)
         return dict(zip(names, vals.tolist(), strict=True))
 
+    # ------------------------------------------------------------------ solve
     def solve(self, data: ProblemData, guess: Guess) -> SolveOutput:
         t0 = time.perf_counter()
-        p, _ = self.parameters(data)
-        z0 = self.pack(guess.states, guess.controls)
-        lam_g0, lam_x0 = self.shift_duals(guess.lam_g, guess.lam_x)
-        kwargs: dict[str, Any] = {
-            "x0": z0, "p": p, "lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg, "ubg": self._ubg,
-        }
+        cfg = self.cfg
+        p, lay = self.parameters(data, guess)
+        t_build = time.perf_counter()
+        nlp = self._get(lay)
+        self._maybe_compile(nlp)
+        t_build = time.perf_counter() - t_build  # building (once per layout) is not part of the budget model
+        self._solves[lay] = self._solves.get(lay, 0) + 1
+        slack0 = self._slack_guess(guess.states) if lay.ns else None
+        a = nlp.args
+        a["x0"][:] = self.pack(lay, data, guess.states, guess.controls, slack0)
+        a["p"][:] = p
+        fixed = np.concatenate([data.x0, data.u_prev, [0.0] * lay.ns])
+        a["lbx"][: lay.nxs] = fixed
+        a["ubx"][: lay.nxs] = fixed
+        lam_g0, lam_x0 = self.shift_duals(nlp, guess.lam_g, guess.lam_x)
         if lam_g0 is not None and lam_x0 is not None:
-            kwargs["lam_g0"] = lam_g0
-            kwargs["lam_x0"] = lam_x0
+            a["lam_g0"][:] = lam_g0
+            a["lam_x0"][:] = lam_x0
+        else:
+            a["lam_g0"].fill(0.0)
+            a["lam_x0"].fill(0.0)
+        n = self.n
+        t_call = time.perf_counter()
         try:
-            sol = self._solver(**kwargs)
-            stats = self._solver.stats()
+            stats = nlp.call()
         except RuntimeError as exc:  # CasADi raises on evaluation errors (NaN in the model, ...)
-            n = self.n
-            return SolveOutput(False, np.zeros((n + 1, 5)), np.zeros((n, 2)), f"ipopt error: {exc}",
+            return SolveOutput(False, np.zeros((n + 1, 5)), np.zeros((n, 2)), f"{self.name} error: {exc}",
                                solve_ms=(time.perf_counter() - t0) * 1e3)
-        z = np.asarray(sol["x"]).ravel()
-        states, controls, slack = self.unpack(z)
+        res = nlp.res
+        t_done = time.perf_counter()
+        self.last_stats = stats
+        self._budget_iterations(nlp, t_done - t_call, int(stats.get("iter_count", 0)), t_call - t0 - t_build)
+        z = res["x"].copy()
+        states, controls, slack = self.unpack(lay, z)
         status = str(stats.get("return_status", "unknown"))
+        iters = int(stats.get("iter_count", 0))
         ok = bool(stats.get("success", False)) or status in ("Solved_To_Acceptable_Level",)
-        time_limited = status in ("Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded")
+        elapsed = time.perf_counter() - t0 - t_build
+        out_of_time = status in ("Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded") or (
+            elapsed * 1e3 > cfg.solver.max_solve_ms)
+        out_of_iter = status == "Maximum_Iterations_Exceeded" or (not ok and iters >= nlp.max_iter)
         finite = bool(np.all(np.isfinite(z)))
-        g = np.asarray(sol["g"]).ravel()
-        viol = float(np.max(np.maximum(self._lbg - g, 0.0) + np.maximum(g - self._ubg, 0.0))) if g.size else 0.0
-        feasible = finite and viol < 1e-4
+        g = res["g"]
+        viol = float(np.max(np.maximum(nlp.lbg - g, 0.0) + np.maximum(g - nlp.ubg, 0.0))) if g.size else 0.0
+        lbx, ubx = a["lbx"], a["ubx"]
+        bviol = float(np.max(np.maximum(lbx - z, 0.0) + np.maximum(z - ubx, 0.0))) if finite else math.inf
+        feasible = finite and max(viol, bviol) < 1e-4
+        extra: dict[str, Any] = {"constraint_violation": viol, "dropped_constraints": self._dropped,
+                                 "compiled": nlp.compiled, "plugin": self.plugin, "build_ms": t_build * 1e3}
+        time_limited = False
+        if not (ok and feasible) and (out_of_time or out_of_iter):
+            # budget exhausted: the best dynamically feasible rollout of the iterate and of the warm start
+            states, controls, how = self._best_rollout(data, guess, controls if finite else None)
+            time_limited, ok, feasible = True, True, True
+            status = f"{status}; best rollout ({how})"
+            slack = safety_violation(states[None], data, cfg)[0]
+        elif ok and feasible and out_of_time:
+            time_limited = True
         return SolveOutput(
-            success=bool(ok and feasible) or (time_limited and feasible),
+            success=bool(ok and feasible),
             states=states,
             controls=controls,
             message=status,
-            iterations=int(stats.get("iter_count", 0)),
+            iterations=iters,
             solve_ms=(time.perf_counter() - t0) * 1e3,
             time_limited=time_limited,
             max_slack=float(np.max(slack)) if slack.size else 0.0,
-            lam_g=np.asarray(sol["lam_g"]).ravel(),
-            lam_x=np.asarray(sol["lam_x"]).ravel(),
-            extra={"constraint_violation": viol},
+            lam_g=res["lam_g"].copy(),
+            lam_x=res["lam_x"].copy(),
+            extra=extra,
         )
+
+    def _budget_iterations(self, nlp: _StageNlp, seconds: float, iterations: int, setup: float) -> None:
+        """Keep (setup + max_iter x time per iteration) within the budget ``max_solve_ms``. IPOPT also stops
+        at its wall-time limit; fatrop has none, so its iteration limit is what bounds a solve. The time per
+        iteration and the setup time (building the parameters) are slowly decaying maxima of the measured
+        ones; the limit is lowered (never below 3) when max_iter iterations would not fit, and raised back
+        toward ``max_iter`` when they would."""
+        if iterations <= 0:
+            return
+        per = seconds / iterations
+        self._t_iter = max(per, 0.98 * self._t_iter) if self._t_iter else per
+        self._t_setup = max(setup, 0.98 * self._t_setup)
+        sc = self.cfg.solver
+        fit = int(0.9 * (sc.max_solve_ms / 1e3 - 2.0 * self._t_setup) / self._t_iter)
+        target = max(3, min(sc.max_iter, fit))
+        if target < nlp.max_iter or (target > nlp.max_iter and target >= 1.5 * nlp.max_iter):
+            nlp.set_max_iter(target)
+
+    def _slack_guess(self, states: FloatArray) -> FloatArray:
+        """Initial S_i = max(0, -min_j g_ij) of the constraints in the slots at the guess positions (N,)."""
+        c = self._cons  # (N, kc, 7)
+        dx = states[1:, 0:1] - c[..., 0]
+        dy = states[1:, 1:2] - c[..., 1]
+        d2 = dx * dx + dy * dy + rk.DELTA_D**2
+        d = np.sqrt(d2)
+        r = self.cfg.risk
+        if r.constraint == "chance":
+            var = (c[..., 2] * dx * dx + 2.0 * c[..., 3] * dx * dy + c[..., 4] * dy * dy) / d2
+            g = d - c[..., 6] - self._kappa * np.sqrt(np.maximum(var, 0.0) + 1e-12)
+        else:
+            g = d - r.k_sigma * c[..., 5] - c[..., 6]
+        return np.maximum(0.0, -g.min(axis=1))
+
+    def _best_rollout(self, data: ProblemData, guess: Guess, controls: FloatArray | None) -> tuple[
+        FloatArray, FloatArray, str
+    ]:
+        cfg = self.cfg
+        cands = [("warm start", *clip_controls(guess.controls, data.x0, cfg))]
+        if controls is not None:
+            cands.append(("iterate", *clip_controls(controls, data.x0, cfg)))
+        best = None
+        for how, u, x in cands:
+            j = float(sum(evaluate_costs(x[None], u[None], data, cfg).values())[0])
+            if best is None or j < best[0]:
+                best = (j, x, u, how)
+        assert best is not None
+        return best[1], best[2], best[3]
+
+
+class IpoptSolver(_GradientSolver):
+    """Gradient-based Risk-Aware MPC: the stage-wise CasADi NLP solved by IPOPT (MUMPS)."""
+
+    name = "ipopt"
+    plugin = "ipopt"
+
+
+class FatropSolver(_GradientSolver):
+    """Gradient-based Risk-Aware MPC: the same NLP as ``IpoptSolver``, solved by fatrop, an interior point
+    that factorises the KKT system by a Riccati recursion over the stages (it ships with CasADi)."""
+
+    name = "fatrop"
+    plugin = "fatrop"
+
+
+# --------------------------------------------------------------------------------------------- reference
+def _reference_costs(
+    solver: _GradientSolver, data: ProblemData, states: FloatArray, controls: FloatArray
+) -> FloatArray:
+    """The paper's exact cost terms (26)-(27) written symbolically, term by term from ``riskmpc.planning.risk``
+    (the full sums over obstacles and horizon steps, the raw occupancy of the cell), evaluated at a trajectory.
+    Independent of the NLP above, so that a test can compare both with ``evaluate_costs``."""
+    cfg, n = solver.cfg, solver.n
+    j, m = data.num_obstacles, data.num_static
+    jc, mc = max(1, j), max(1, m)
+    if data.occupancy is None:
+        gc = cfg.grid
+        nx_ = max(2, int(round(gc.size[0] / gc.resolution)))
+        ny_ = max(2, int(round(gc.size[1] / gc.resolution)))
+        grid_key: tuple[Any, ...] = (gc.origin[0], gc.origin[1], gc.resolution, ny_, nx_)
+        occ = np.full(nx_ * ny_, gc.prior)
+    else:
+        og = data.occupancy
+        grid_key = (og.origin[0], og.origin[1], og.resolution, *og.shape)
+        occ = np.asarray(og.probabilities, dtype=float).ravel()
+    key = (grid_key, jc, mc)
+    fun = solver._reference.get(key)
+    if fun is None:
+        fun = _reference_function(cfg, n, solver.nc, jc, mc, grid_key)
+        solver._reference[key] = fun
+    obs = np.zeros((6 * n, jc))
+    obs[0::6, :] = obs[1::6, :] = _FAR
+    obs[2::6, :] = obs[4::6, :] = 1e-4
+    obs_r = np.zeros((2, jc))
+    if j:
+        cov = data.obs_cov
+        obs[0::6, :j] = data.obs_mean[:, :, 0].T
+        obs[1::6, :j] = data.obs_mean[:, :, 1].T
+        obs[2::6, :j] = cov[:, :, 0, 0].T
+        obs[3::6, :j] = 0.5 * (cov[:, :, 0, 1] + cov[:, :, 1, 0]).T
+        obs[4::6, :j] = cov[:, :, 1, 1].T
+        obs[5::6, :j] = data.sqrt_lambda.T
+        obs_r[0, :j] = data.obs_radius
+        obs_r[1, :j] = 1.0
+    st = np.zeros((4, mc))
+    st[0:2, :] = _FAR
+    if m:
+        st[0, :m] = data.static_xy[:, 0]
+        st[1, :m] = data.static_xy[:, 1]
+        st[2, :m] = data.static_radius
+        st[3, :m] = 1.0
+    p = np.concatenate([data.x0, data.u_prev, data.goal, [data.psi_ref], obs.ravel(order="F"),
+                        obs_r.ravel(order="F"), st.ravel(order="F"), occ])
+    nc = solver.nc
+    zz = np.concatenate([np.asarray(states, float).ravel(), np.asarray(controls, float)[:nc].ravel()])
+    return np.asarray(fun(zz, p)).ravel()
+
+
+def _reference_function(cfg: PlannerConfig, n: int, nc: int, jc: int, mc: int, grid_key: tuple[Any, ...]) -> Any:
+    """CasADi Function (z = [vec(states), vec(controls[:nc])], p) -> the seven exact cost terms."""
+    r, w = cfg.risk, cfg.weights
+    ops = rk.CasadiOps
+    X = ca.SX.sym("X", 5, n + 1)
+    Uc = ca.SX.sym("U", 2, nc)
+    U = ca.horzcat(*[Uc[:, min(i, nc - 1)] for i in range(n)])
+    u_prev = ca.SX.sym("u_prev", 2)
+    x0 = ca.SX.sym("x0", 5)
+    goal = ca.SX.sym("goal", 2)
+    psi_ref = ca.SX.sym("psi_ref")
+    obs = ca.SX.sym("obs", 6 * n, jc)
+    obs_r = ca.SX.sym("obs_r", 2, jc)
+    st = ca.SX.sym("static", 4, mc)
+    (ox, oy, res, ny, nx) = grid_key
+    occ = ca.SX.sym("occ", nx * ny)
+    xs = (ox + (np.arange(nx) + 0.5) * res).tolist()
+    ys = (oy + (np.arange(ny) + 0.5) * res).tolist()
+    occ_fun = ca.interpolant("occupancy", "linear", [xs, ys])
+    params = ca.vertcat(x0, u_prev, goal, psi_ref, ca.vec(obs), ca.vec(obs_r), ca.vec(st), occ)
+    q, p_w, r_w, s_w = w.Q, w.P, w.R, w.S
+    kappa = rk.chance_quantile(r.chance_epsilon)
+    terms: dict[str, Any] = {k: 0 for k in ("tracking", "control", "smoothness", "terminal", "risk", "map")}
+    safety: Any = 0
+    use_slack = r.constraint != "none"
+    for i in range(n):
+        ui = U[:, i]
+        xn = X[:, i + 1]
+        ex, ey = xn[0] - goal[0], xn[1] - goal[1]
+        eps2 = rk.heading_error_sq(ops, xn[2], psi_ref, smooth=False)
+        terms["tracking"] += q[0] * ex**2 + q[1] * ey**2 + q[2] * eps2
+        terms["control"] += r_w[0] * ui[0] ** 2 + r_w[1] * ui[1] ** 2
+        du = ui - (u_prev if i == 0 else U[:, i - 1])
+        terms["smoothness"] += s_w[0] * du[0] ** 2 + s_w[1] * du[1] ** 2
+        if i == n - 1:
+            terms["terminal"] = p_w[0] * ex**2 + p_w[1] * ey**2 + p_w[2] * eps2
+        risk_i: Any = 0
+        margins: list[Any] = []
+        map_i = r.alpha * occ_fun(ca.vertcat(xn[0], xn[1]), occ)
+        for j in range(jc):
+            b = 6 * i
+            rad, mask = obs_r[0, j], obs_r[1, j]
+            ds = rk.safe_distance(cfg.robot_radius, rad, r.d_margin)
+            dx, dy = xn[0] - obs[b, j], xn[1] - obs[b + 1, j]
+            risk_i += mask * rk.collision_risk(
+                ops, dx, dy, obs[b + 5, j], ds, k_sigma=r.k_sigma, epsilon=r.epsilon, c_max=r.c_max,
+                influence_distance=r.influence_distance, smooth=False,
+            )
+            for ii in range(n):  # D and U sum over every predicted step of every obstacle (17)-(18)
+                b2 = 6 * ii
+                map_i += mask * rk.map_gaussian_risk(
+                    ops, xn[0], xn[1], obs[b2, j], obs[b2 + 1, j], obs[b2 + 5, j] ** 2,
+                    beta=r.beta, gamma=r.gamma, sigma_d=r.sigma_d, sigma_u=r.sigma_u,
+                )
+            if use_slack:
+                gm = rk.safety_margin(ops, dx, dy, obs[b + 2, j], obs[b + 3, j], obs[b + 4, j], obs[b + 5, j], ds,
+                                      mode=r.constraint, k_sigma=r.k_sigma, kappa=kappa, smooth=False)
+                margins.append(mask * gm + (1 - mask) * 1e6)
+        if use_slack:
+            for mm in range(mc):
+                dsm = rk.safe_distance(cfg.robot_radius, st[2, mm], r.d_margin)
+                gm = rk.distance(ops, xn[0] - st[0, mm], xn[1] - st[1, mm], False) - dsm
+                margins.append(st[3, mm] * gm + (1 - st[3, mm]) * 1e6)
+        terms["risk"] += w.risk * risk_i
+        terms["map"] += w.risk * w.map * map_i
+        if margins:
+            worst = margins[0]
+            for gm in margins[1:]:
+                worst = ca.fmin(worst, gm)
+            safety += r.slack_weight * ca.fmax(0, -worst)
+    z = ca.vertcat(ca.vec(X), ca.vec(Uc))
+    return ca.Function("costs_exact", [z, params], [ca.vertcat(*terms.values(), safety)])
 
 
 # --------------------------------------------------------------------------------------------- MPPI
@@ -483,9 +1228,11 @@ class SamplingSolver:
 def make_solver(cfg: PlannerConfig) -> Solver:
     if cfg.solver.type == "ipopt":
         return IpoptSolver(cfg)
+    if cfg.solver.type == "fatrop":
+        return FatropSolver(cfg)
     if cfg.solver.type == "sampling":
         return SamplingSolver(cfg)
-    raise ValueError(f"planner.solver.type must be 'ipopt' or 'sampling', got {cfg.solver.type!r}")
+    raise ValueError(f"planner.solver.type must be 'ipopt', 'fatrop' or 'sampling', got {cfg.solver.type!r}")
 
 
 def cold_guess(data: ProblemData, cfg: PlannerConfig) -> Guess:

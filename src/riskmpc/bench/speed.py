@@ -1,0 +1,323 @@
+"""``riskmpc bench-speed``: wall time of each part of a planning step, against a do-mpc reference.
+
+For every obstacle count n, solver and predictor, one closed-loop episode of the paper's world (its robot,
+sensor, static obstacles and planner settings) with the moving obstacles replaced by n constant-velocity
+walkers (random start, heading and speed 0.3-0.8 m/s, reflecting border, all of them tracked) is run for
+``steps`` steps. Each planning step reports the wall time of its parts, as measured inside
+``Planner.plan`` (``PlanResult.diagnostics``):
+
+* ``predict_ms``: the obstacle prediction (10)-(14);
+* ``map_ms``: the occupancy update (15) from the scan and the problem data (static points, risk inputs);
+* ``solve_ms``: the MPC solve(s) (26)-(33), including a retry from a reset warm start;
+* ``total_ms``: the whole ``plan`` call (the above plus the cost report of the applied plan).
+
+In the same process, on the same problem at the same step (the planner's state, prediction and static
+points), the do-mpc reference (``riskmpc.bench.do_mpc_reference``) runs ``make_step``; its time is
+``do_mpc_ms`` and ``do_mpc_ratio`` = p50(do_mpc_ms) / p50(total_ms). The first planning call of a case
+(building, and possibly compiling, the solver) is excluded from the percentiles and reported as
+``build_ms``. Speed is measured here only; no unit test asserts on it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import time
+from collections import Counter
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from riskmpc.config import ScenarioConfig, load_config
+from riskmpc.metrics import percentiles
+
+__all__ = ["add_bench_speed_parser", "bench_speed", "format_table", "plot_speed", "run_case", "speed_scenario"]
+
+PARTS = ("total_ms", "predict_ms", "map_ms", "solve_ms")
+
+
+def speed_scenario(
+    obstacles: int,
+    *,
+    steps: int = 100,
+    seed: int = 0,
+    solver: str = "ipopt",
+    predictor: str = "cv",
+    model: str | None = None,
+    base: str = "paper",
+) -> ScenarioConfig:
+    """The benchmark world: ``base`` with its moving obstacles replaced by ``obstacles`` constant-velocity
+    walkers drawn from ``numpy.random.default_rng([seed, obstacles])``, every walker tracked."""
+    if isinstance(obstacles, bool) or not isinstance(obstacles, int) or obstacles < 0:
+        raise ValueError(f"obstacles must be a non-negative integer, got {obstacles!r}")
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 2:
+        raise ValueError(f"steps must be an integer >= 2, got {steps!r}")
+    cfg = load_config(base)
+    world = cfg.world
+    lx, ly = world.size
+    rng = np.random.default_rng([seed, obstacles])
+    start = np.asarray(world.robot.initial_state[:2], dtype=float)
+    goal = np.asarray(world.goal, dtype=float)
+    movers: list[dict[str, Any]] = []
+    while len(movers) < obstacles:
+        p = rng.uniform([1.0, 1.0], [lx - 1.0, ly - 1.0])
+        if np.hypot(*(p - start)) < 3.0 or np.hypot(*(p - goal)) < 2.0:
+            continue
+        phi = rng.uniform(-math.pi, math.pi)
+        speed = rng.uniform(0.3, 0.8)
+        movers.append({
+            "kind": "constant_velocity", "start": [float(p[0]), float(p[1])],
+            "velocity": [float(speed * math.cos(phi)), float(speed * math.sin(phi))],
+            "radius": 0.3, "noise_std": 0.02,
+        })
+    predictor_over: dict[str, Any] = {"type": predictor}
+    if model is not None:
+        predictor_over["model"] = model
+    overrides: dict[str, Any] = {
+        "name": f"speed-{obstacles}",
+        "steps": steps,
+        "stop_at_goal": False,
+        "snapshot_every": steps,
+        "world": {"moving_obstacles": movers, "sensor": {"track_range": 2.0 * math.hypot(lx, ly)}},
+        "planner": {"solver": {"type": solver}, "predictor": predictor_over},
+    }
+    return load_config(base, overrides)
+
+
+def run_case(scenario: ScenarioConfig, *, do_mpc: bool = True, progress: bool = False) -> dict[str, Any]:
+    """Run one closed-loop episode of ``scenario`` and return the timing record of the case (see the
+    module docstring). The do-mpc reference runs at every step on the planner's problem of that step."""
+    from riskmpc.planning.planner import Planner
+    from riskmpc.world.simulator import World
+
+    cfg = scenario
+    planner = Planner(cfg.planner)
+    world = World(cfg)
+    ref = None
+    obs, _ = world.reset(seed=cfg.seed)
+    t0 = time.perf_counter()
+    first = planner.plan(obs)  # builds (and possibly compiles) the solver: excluded from the percentiles
+    build_ms = (time.perf_counter() - t0) * 1e3
+    wait = getattr(planner.solver, "wait_until_compiled", None)
+    if callable(wait):
+        wait()
+    if do_mpc:
+        from riskmpc.bench.do_mpc_reference import DoMpcReference
+
+        t0 = time.perf_counter()
+        ref = DoMpcReference(cfg.planner, obstacles=len(cfg.world.moving_obstacles))
+        ref.step(planner._problem(obs, first.prediction))
+        ref_build_ms = (time.perf_counter() - t0) * 1e3
+        ref.reset()
+    planner.reset()
+    obs, _ = world.reset(seed=cfg.seed)
+    times: dict[str, list[float]] = {k: [] for k in PARTS}
+    ref_ms: list[float] = []
+    iterations: list[float] = []
+    statuses: Counter[str] = Counter()
+    collisions = 0
+    min_clearance = math.inf
+    bar = tqdm(total=cfg.steps, desc=cfg.name, disable=not progress, leave=False, unit="step")
+    for _ in range(cfg.steps):
+        result = planner.plan(obs)
+        d = result.diagnostics
+        for k in PARTS:
+            times[k].append(float(d[k]))
+        iterations.append(float(d.get("iterations", 0)))
+        statuses[result.status.value] += 1
+        if ref is not None:
+            _, ms = ref.step(planner._problem(obs, result.prediction))
+            ref_ms.append(ms)
+        obs, _, _, _, info = world.step(result.control)
+        collisions += int(bool(info["collision"]))
+        min_clearance = min(min_clearance, float(info["clearance"]))
+        bar.update(1)
+    bar.close()
+    case: dict[str, Any] = {
+        "obstacles": len(cfg.world.moving_obstacles),
+        "solver": cfg.planner.solver.type,
+        "predictor": cfg.planner.predictor.type,
+        "steps": cfg.steps,
+    }
+    for k in PARTS:
+        case[k] = percentiles(times[k])
+    case["do_mpc_ms"] = percentiles(ref_ms) if ref_ms else None
+    p50_total = case["total_ms"]["p50"]
+    case["do_mpc_ratio"] = (case["do_mpc_ms"]["p50"] / p50_total) if ref_ms and p50_total else None
+    case["iterations_p50"] = float(np.median(iterations)) if iterations else 0.0
+    case["build_ms"] = build_ms
+    case["do_mpc_build_ms"] = ref_build_ms if ref is not None else None
+    case["status"] = dict(statuses)
+    case["collision_steps"] = collisions
+    case["min_clearance"] = min_clearance
+    case["final_goal_distance"] = world.goal_distance()
+    return case
+
+
+def bench_speed(
+    obstacles: Sequence[int],
+    solvers: Sequence[str] = ("ipopt",),
+    predictors: Sequence[str] = ("cv",),
+    *,
+    steps: int = 100,
+    seed: int = 0,
+    do_mpc: bool = True,
+    model: str | None = None,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Every (solver, predictor, obstacle count) case; returns ``{"cases": [...], "meta": {...}}``."""
+    if not obstacles:
+        raise ValueError("obstacles must list at least one obstacle count")
+    meta: dict[str, Any] = {
+        "cpu_count": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "load_average_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "steps": steps,
+        "seed": seed,
+    }
+    t0 = time.perf_counter()
+    cases = []
+    for solver in solvers:
+        for predictor in predictors:
+            for n in obstacles:
+                sc = speed_scenario(n, steps=steps, seed=seed, solver=solver, predictor=predictor, model=model)
+                cases.append(run_case(sc, do_mpc=do_mpc, progress=progress))
+    meta["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    meta["wall_time_s"] = time.perf_counter() - t0
+    return {"cases": cases, "meta": meta}
+
+
+def format_table(result: dict[str, Any]) -> str:
+    """A fixed-width text table of the cases (milliseconds, p50/p90/p99/max)."""
+    def cell(s: dict[str, float | None] | None) -> str:
+        if not s:
+            return f"{'-':>27s}"
+        return " ".join(f"{(s[k] if s[k] is not None else float('nan')):6.2f}" for k in ("p50", "p90", "p99", "max"))
+
+    head = (f"{'n':>3s} {'solver':9s} {'pred':6s} | {'total p50/p90/p99/max':27s} | {'predict':27s} | "
+            f"{'map':27s} | {'solve':27s} | {'do-mpc make_step':27s} | ratio  iters status")
+    lines = [head, "-" * len(head)]
+    for c in result["cases"]:
+        ratio = f"{c['do_mpc_ratio']:5.1f}x" if c.get("do_mpc_ratio") else "   -  "
+        status = ",".join(f"{k}:{v}" for k, v in sorted(c["status"].items()))
+        lines.append(
+            f"{c['obstacles']:3d} {c['solver']:9s} {c['predictor']:6s} | {cell(c['total_ms'])} | "
+            f"{cell(c['predict_ms'])} | {cell(c['map_ms'])} | {cell(c['solve_ms'])} | {cell(c.get('do_mpc_ms'))} | "
+            f"{ratio} {c['iterations_p50']:5.1f} {status}"
+        )
+    meta = result.get("meta", {})
+    if meta.get("load_average_start") is not None:
+        la0, la1 = meta["load_average_start"][0], meta["load_average_end"][0]
+        lines.append(f"(load average {la0:.2f} -> {la1:.2f} on {meta['cpu_count']} CPUs; build excluded)")
+    return "\n".join(lines)
+
+
+def plot_speed(result: dict[str, Any], path: str | Path) -> Path:
+    """Total planning time (p50, with the p90-p99 band) against the obstacle count, per solver and predictor,
+    and the do-mpc reference; written to ``path`` (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for c in result["cases"]:
+        groups.setdefault((c["solver"], c["predictor"]), []).append(c)
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for (solver, predictor), cases in groups.items():
+        cases = sorted(cases, key=lambda c: c["obstacles"])
+        n = [c["obstacles"] for c in cases]
+        p50 = [c["total_ms"]["p50"] for c in cases]
+        p90 = [c["total_ms"]["p90"] for c in cases]
+        p99 = [c["total_ms"]["p99"] for c in cases]
+        (line,) = ax.plot(n, p50, "o-", label=f"{solver} + {predictor}: total p50")
+        ax.fill_between(n, p90, p99, color=line.get_color(), alpha=0.2, label=f"{solver} + {predictor}: p90-p99")
+        ref = [c["do_mpc_ms"]["p50"] if c.get("do_mpc_ms") else None for c in cases]
+        if any(r is not None for r in ref):
+            ax.plot([x for x, r in zip(n, ref, strict=True) if r is not None], [r for r in ref if r is not None],
+                    "s--", color=line.get_color(), alpha=0.7, label=f"do-mpc make_step p50 ({solver} run)")
+    ax.set_xlabel("moving obstacles")
+    ax.set_ylabel("wall time per planning step (ms)")
+    ax.set_yscale("log")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title("riskmpc bench-speed")
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if not values or any(v < 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected non-negative obstacle counts, got {text!r}")
+    return values
+
+
+def _str_list(choices: Sequence[str]) -> Any:
+    def parse(text: str) -> list[str]:
+        values = [v.strip() for v in text.split(",") if v.strip()]
+        bad = [v for v in values if v not in choices]
+        if not values or bad:
+            raise argparse.ArgumentTypeError(f"expected a comma-separated list of {', '.join(choices)}, got {text!r}")
+        return values
+
+    return parse
+
+
+def _cmd_bench_speed(args: argparse.Namespace) -> int:
+    result = bench_speed(
+        args.obstacles, args.solver, args.predictor, steps=args.steps, seed=args.seed,
+        do_mpc=not args.no_do_mpc, model=args.model, progress=not (args.quiet or args.json),
+    )
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_speed.json").write_text(json.dumps(result, indent=2) + "\n")
+    png = plot_speed(result, out / "bench_speed.png")
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(format_table(result))
+        print(f"Wrote {out / 'bench_speed.json'} and {png}")
+    return 0
+
+
+def add_bench_speed_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``bench-speed`` on an ``argparse`` subparsers object (``func=`` runs it, returns 0)."""
+    from typing import get_args
+
+    from riskmpc.config import PredictorConfig, SolverConfig
+
+    solvers = list(get_args(SolverConfig.model_fields["type"].annotation))
+    predictors = [p for p in get_args(PredictorConfig.model_fields["type"].annotation)]
+    p = subparsers.add_parser(
+        "bench-speed", help="time each part of a planning step (prediction, map, solve) against do-mpc"
+    )
+    p.add_argument("--obstacles", type=_int_list, default=[1, 5, 10, 20, 50],
+                   help="comma-separated moving-obstacle counts (default 1,5,10,20,50)")
+    p.add_argument("--solver", type=_str_list(solvers), default=["ipopt"],
+                   help=f"comma-separated solvers among {', '.join(solvers)} (default ipopt)")
+    p.add_argument("--predictor", type=_str_list(predictors), default=["cv"],
+                   help=f"comma-separated predictors among {', '.join(predictors)} (default cv)")
+    p.add_argument("--model", help="checkpoint for --predictor neural (default: the shipped planner model)")
+    p.add_argument("--steps", type=int, default=100, help="planning steps per case (default 100)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the obstacle layout and the world (default 0)")
+    p.add_argument("--no-do-mpc", action="store_true", help="skip the do-mpc reference")
+    p.add_argument("--out", default="runs/bench-speed", help="folder for bench_speed.json and bench_speed.png")
+    p.add_argument("--json", action="store_true", help="print the JSON result instead of the table")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_bench_speed)
+    return p
