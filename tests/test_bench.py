@@ -100,6 +100,7 @@ def test_suite_files_overrides_and_errors(tmp_path):
     assert make_episode(suite, 0).obstacles.num_obstacles == 10
     assert parse_suite_arg('replay:data=["a.txt","b.txt"],radius=0.25')[1] == {"data": ["a.txt", "b.txt"],
                                                                               "radius": 0.25}
+    assert load_suite("paper", {"steps": 40}).steps == 40
     with pytest.raises(ConfigError, match="humanz"):
         load_suite("crossing", {"humanz": 3})
     with pytest.raises(ConfigError, match="only for replay"):

@@ -188,28 +188,28 @@ def _run_local(tasks: list[EpisodeTask], workers: int, on_result: Callable[[Any]
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-    with _single_threaded_env():
+    with _single_threaded_env():  # held while the pool lives: its workers are spawned on demand
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
-    try:
-        pending = set()
-        it = iter(tasks)
-        limit = 2 * workers
-        for t in it:
-            pending.add(pool.submit(run_task, t))
-            if len(pending) >= limit:
-                break
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for f in done:
-                on_result(f.result())
+        try:
+            pending = set()
+            it = iter(tasks)
+            limit = 2 * workers
             for t in it:
                 pending.add(pool.submit(run_task, t))
                 if len(pending) >= limit:
                     break
-    except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True)
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in done:
+                    on_result(f.result())
+                for t in it:
+                    pending.add(pool.submit(run_task, t))
+                    if len(pending) >= limit:
+                        break
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
 
 
 def _run_ray(tasks: list[EpisodeTask], workers: int, address: str | None, on_result: Callable[[Any], None]) -> None:

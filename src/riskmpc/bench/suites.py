@@ -238,7 +238,8 @@ def parse_suite_arg(arg: str) -> tuple[str, dict[str, Any]]:
 
 def load_suite(name_or_path: str | Path, overrides: dict[str, Any] | None = None,
                data: list[str] | None = None) -> SuiteSpec:
-    """Load a suite by built-in name or TOML path, with parameter ``overrides`` (merged into ``[params]``) and
+    """Load a suite by built-in name or TOML path, with parameter ``overrides`` (merged into ``[params]``;
+    ``steps`` and ``base`` replace the suite's top-level keys) and
     replay ``data`` files (the ``--data`` arguments). The suite's ``name`` gets the overrides appended
     (``crossing:humans=10``) so that results of different parameters are stored apart."""
     path = Path(str(name_or_path))
@@ -256,7 +257,10 @@ def load_suite(name_or_path: str | Path, overrides: dict[str, Any] | None = None
     params = dict(raw.get("params", {}))
     suffix = []
     for k, v in (overrides or {}).items():
-        params[k] = v
+        if k in ("steps", "base"):  # top-level keys of the suite
+            raw[k] = v
+        else:
+            params[k] = v
         suffix.append(f"{k}={json.dumps(v) if not isinstance(v, str) else v}")
     if data:
         if raw.get("generator") != "replay":
