@@ -122,7 +122,9 @@ class DoMpcReference:
         self._tvp["_tvp", :, "obs"] = np.tile(np.array([[_FAR], [_FAR], [0.0], [1.0]]), (1, self.j))
         self._tvp["_tvp", :, "static"] = np.tile(np.array([[_FAR], [_FAR], [1.0]]), (1, max(1, self.m)))
         mpc.set_tvp_fun(lambda t_now: self._tvp)
-        mpc.setup()
+        with warnings.catch_warnings():  # do-mpc calls numpy on casadi values (casadi's FutureWarning)
+            warnings.simplefilter("ignore", FutureWarning)
+            mpc.setup()
         self.mpc = mpc
         self._started = False
 
@@ -164,7 +166,9 @@ class DoMpcReference:
             self.mpc.u0 = np.asarray(data.u_prev, dtype=float).reshape(2, 1)
             self.mpc.set_initial_guess()
             self._started = True
-        t0 = time.perf_counter()
-        u0 = self.mpc.make_step(x0)
-        ms = (time.perf_counter() - t0) * 1e3
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            t0 = time.perf_counter()
+            u0 = self.mpc.make_step(x0)
+            ms = (time.perf_counter() - t0) * 1e3
         return np.asarray(u0, dtype=float).ravel(), ms

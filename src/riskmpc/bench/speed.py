@@ -42,6 +42,37 @@ __all__ = ["add_bench_speed_parser", "bench_speed", "format_table", "plot_speed"
 PARTS = ("total_ms", "predict_ms", "map_ms", "solve_ms")
 
 
+def limit_threads(threads: int) -> dict[str, Any]:
+    """Run NumPy's OpenBLAS and torch (if imported) on ``threads`` threads; returns what was set.
+
+    A planning step multiplies small matrices: multi-threaded BLAS gains nothing there, and when other
+    processes share the cores its threads wait for each other (we measured one 57 x 600 x 57 product at
+    24 ms with 2 threads under load, 0.1 ms with one). A robot integrator would set OPENBLAS_NUM_THREADS=1;
+    the benchmark does it for itself (and for the do-mpc reference, in the same process)."""
+    import ctypes
+    import glob
+
+    done: dict[str, Any] = {"blas": None, "torch": None}
+    libs = glob.glob(os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs", "*openblas*"))
+    for lib in libs:
+        try:
+            handle = ctypes.CDLL(lib)
+        except OSError:
+            continue
+        for sym in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads"):
+            fn = getattr(handle, sym, None)
+            if fn is not None:
+                fn(ctypes.c_int(threads))
+                done["blas"] = threads
+                break
+    import sys
+
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(threads)
+        done["torch"] = threads
+    return done
+
+
 def speed_scenario(
     obstacles: int,
     *,
@@ -51,6 +82,7 @@ def speed_scenario(
     predictor: str = "cv",
     model: str | None = None,
     base: str = "paper",
+    codegen: bool = True,
 ) -> ScenarioConfig:
     """The benchmark world: ``base`` with its moving obstacles replaced by ``obstacles`` constant-velocity
     walkers drawn from ``numpy.random.default_rng([seed, obstacles])``, every walker tracked."""
@@ -85,7 +117,7 @@ def speed_scenario(
         "stop_at_goal": False,
         "snapshot_every": steps,
         "world": {"moving_obstacles": movers, "sensor": {"track_range": 2.0 * math.hypot(lx, ly)}},
-        "planner": {"solver": {"type": solver}, "predictor": predictor_over},
+        "planner": {"solver": {"type": solver, "codegen": codegen}, "predictor": predictor_over},
     }
     return load_config(base, overrides)
 
@@ -153,6 +185,9 @@ def run_case(scenario: ScenarioConfig, *, do_mpc: bool = True, progress: bool = 
     case["iterations_p50"] = float(np.median(iterations)) if iterations else 0.0
     case["build_ms"] = build_ms
     case["do_mpc_build_ms"] = ref_build_ms if ref is not None else None
+    case["compiled"] = bool(getattr(planner.solver, "compiled", False))
+    if getattr(planner.solver, "codegen_error", None):
+        case["codegen_error"] = planner.solver.codegen_error
     case["status"] = dict(statuses)
     case["collision_steps"] = collisions
     case["min_clearance"] = min_clearance
@@ -169,11 +204,17 @@ def bench_speed(
     seed: int = 0,
     do_mpc: bool = True,
     model: str | None = None,
+    codegen: bool = True,
+    threads: int | None = 1,
     progress: bool = False,
 ) -> dict[str, Any]:
-    """Every (solver, predictor, obstacle count) case; returns ``{"cases": [...], "meta": {...}}``."""
+    """Every (solver, predictor, obstacle count) case; returns ``{"cases": [...], "meta": {...}}``.
+    ``threads``: BLAS/torch threads for the run (``limit_threads``; None leaves them as they are)."""
     if not obstacles:
         raise ValueError("obstacles must list at least one obstacle count")
+    if "neural" in predictors:
+        import torch  # noqa: F401  (imported now so that its thread count is set too)
+    limited = limit_threads(threads) if threads is not None else None
     meta: dict[str, Any] = {
         "cpu_count": os.cpu_count(),
         "platform": platform.platform(),
@@ -181,13 +222,16 @@ def bench_speed(
         "load_average_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
         "steps": steps,
         "seed": seed,
+        "codegen": codegen,
+        "threads": limited,
     }
     t0 = time.perf_counter()
     cases = []
     for solver in solvers:
         for predictor in predictors:
             for n in obstacles:
-                sc = speed_scenario(n, steps=steps, seed=seed, solver=solver, predictor=predictor, model=model)
+                sc = speed_scenario(n, steps=steps, seed=seed, solver=solver, predictor=predictor, model=model,
+                                    codegen=codegen)
                 cases.append(run_case(sc, do_mpc=do_mpc, progress=progress))
     meta["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     meta["wall_time_s"] = time.perf_counter() - t0
@@ -281,7 +325,9 @@ def _str_list(choices: Sequence[str]) -> Any:
 def _cmd_bench_speed(args: argparse.Namespace) -> int:
     result = bench_speed(
         args.obstacles, args.solver, args.predictor, steps=args.steps, seed=args.seed,
-        do_mpc=not args.no_do_mpc, model=args.model, progress=not (args.quiet or args.json),
+        do_mpc=not args.no_do_mpc, model=args.model, codegen=not args.no_codegen,
+        threads=args.threads if args.threads > 0 else None,
+        progress=not (args.quiet or args.json),
     )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -316,6 +362,10 @@ def add_bench_speed_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=100, help="planning steps per case (default 100)")
     p.add_argument("--seed", type=int, default=0, help="seed of the obstacle layout and the world (default 0)")
     p.add_argument("--no-do-mpc", action="store_true", help="skip the do-mpc reference")
+    p.add_argument("--threads", type=int, default=1,
+                   help="BLAS/torch threads during the run (default 1; 0 leaves the libraries' defaults)")
+    p.add_argument("--no-codegen", action="store_true",
+                   help="run the gradient-based solvers on the CasADi virtual machine (no compiled NLP)")
     p.add_argument("--out", default="runs/bench-speed", help="folder for bench_speed.json and bench_speed.png")
     p.add_argument("--json", action="store_true", help="print the JSON result instead of the table")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

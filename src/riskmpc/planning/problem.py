@@ -125,7 +125,9 @@ def map_gaussian_nodes(
     is a cell centre). The Gaussians factorise over the axes, so the double sum is two matrix products
     (ny, M) @ (M, nx) for the M = J N predicted means. Means farther than
     sigma sqrt(2 ln(1 / tolerance)) (per length scale) outside the node box are skipped: each of them would add
-    less than tolerance * (beta + gamma lambda_max) to any node."""
+    less than tolerance * (beta + gamma lambda_max) to any node. Axis factors below exp(-40) (4e-18) are set to
+    zero: they only change terms below 4e-18 of their weight, and keep the products out of the subnormal range
+    (where floating-point arithmetic is a hundred times slower)."""
     r = cfg.risk
     out = np.zeros((ys.size, xs.size))
     if data.num_obstacles == 0 or xs.size == 0 or ys.size == 0:
@@ -140,12 +142,30 @@ def map_gaussian_nodes(
     mx, my, lam = mx[keep], my[keep], lam[keep]
     dx2 = (xs[:, None] - mx[None, :]) ** 2  # (nx, M)
     dy2 = (ys[:, None] - my[None, :]) ** 2  # (ny, M)
+
+    def factor(d2: FloatArray, sigma: float) -> FloatArray:
+        a = d2 * (1.0 / (2.0 * sigma**2))
+        return np.where(a < 40.0, np.exp(-np.minimum(a, 40.0)), 0.0)
+
     if r.beta:
-        inv = 1.0 / (2.0 * r.sigma_d**2)
-        out += r.beta * (np.exp(-dy2 * inv) @ np.exp(-dx2 * inv).T)
+        out += r.beta * _small_gemm(factor(dy2, r.sigma_d), factor(dx2, r.sigma_d))
     if r.gamma:
-        inv = 1.0 / (2.0 * r.sigma_u**2)
-        out += r.gamma * ((np.exp(-dy2 * inv) * lam[None, :]) @ np.exp(-dx2 * inv).T)
+        out += r.gamma * _small_gemm(factor(dy2, r.sigma_u) * lam[None, :], factor(dx2, r.sigma_u))
+    return out
+
+
+def _small_gemm(a: FloatArray, b: FloatArray) -> FloatArray:
+    """a @ b.T for a (m, K), b (n, K), summed over chunks of K small enough (m n k < 2^18) that OpenBLAS keeps
+    each product on one thread: its threaded path can take milliseconds for these sizes when other processes
+    share the cores, the single-threaded one tens of microseconds."""
+    m, k = a.shape
+    n = b.shape[0]
+    step = max(1, (1 << 18) // max(1, m * n))
+    if k <= step:
+        return a @ b.T
+    out = a[:, :step] @ b[:, :step].T
+    for s in range(step, k, step):
+        out += a[:, s : s + step] @ b[:, s : s + step].T
     return out
 
 

@@ -1,0 +1,261 @@
+"""The speed work, functionally: the benchmark's output, the time budget, the point evaluation of the risk map,
+the reach window of the NLP, the exact pruning of safety constraints. Nothing here asserts on wall-clock time."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from scipy.interpolate import RegularGridInterpolator
+from scipy.ndimage import gaussian_filter
+
+from riskmpc.config import load_config, planner_config
+from riskmpc.mapping.risk_map import risk_map
+from riskmpc.planning import risk as rk
+from riskmpc.planning.planner import Planner
+from riskmpc.planning.problem import MapRiskTable, map_gaussian_nodes, map_risk_exact
+from riskmpc.planning.solvers import (
+    FatropSolver,
+    IpoptSolver,
+    ReachWindow,
+    clip_controls,
+    cold_guess,
+    make_solver,
+    reach_bound,
+)
+from riskmpc.types import Observation, PlanStatus, Prediction, RobotState, Track
+from tests.helpers import problem
+
+NO_CODEGEN = {"solver": {"codegen": False}}
+
+
+def _prediction(data) -> Prediction:  # type: ignore[no-untyped-def]
+    j = data.num_obstacles
+    return Prediction(mean=data.obs_mean, cov=data.obs_cov, ids=tuple(range(j)), radii=data.obs_radius, dt=0.15)
+
+
+def _full_map(data, cfg):  # type: ignore[no-untyped-def]
+    g = data.occupancy
+    xs, ys = g.cell_centers()
+    r = cfg.risk
+    return xs, ys, risk_map(g.probabilities, xs, ys, _prediction(data), r.alpha, r.beta, r.gamma, r.sigma_d, r.sigma_u)
+
+
+# ----------------------------------------------------------------------------- point risk == risk map
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 10_000), st.integers(0, 6))
+def test_point_risk_of_the_mpc_equals_the_full_risk_map(seed, obstacles):
+    """The MPC evaluates R_k(c(p)) of (16)-(18) only where it needs it (``map_risk_exact``, the per-solve
+    table of the sampling solver, the node table of the NLP): each equals the full map of figures."""
+    cfg, data = problem(planner_config(NO_CODEGEN), obstacles=obstacles, static=0, seed=seed)
+    xs, ys, full = _full_map(data, cfg)
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(0.0, 10.0, (40, 2))
+    ix = np.floor(pts[:, 0] / 0.2).astype(int)
+    iy = np.floor(pts[:, 1] / 0.2).astype(int)
+    np.testing.assert_allclose(map_risk_exact(pts[:, 0], pts[:, 1], data, cfg), full[iy, ix], rtol=1e-10, atol=1e-12)
+    table = MapRiskTable(data, cfg, data.x0[:2], 3.0)
+    np.testing.assert_allclose(table(pts[:, 0], pts[:, 1]), full[iy, ix], rtol=1e-10, atol=1e-12)
+    # beta D + gamma U at nodes = the map minus its occupancy term, at cell centres
+    sub = slice(3, 30)
+    dyn = map_gaussian_nodes(xs[sub], ys[sub], data, cfg)
+    occ = cfg.risk.alpha * data.occupancy.probabilities[sub, sub]
+    np.testing.assert_allclose(dyn, full[sub, sub] - occ, rtol=1e-10, atol=1e-12)
+
+
+def test_reach_window_is_the_blurred_map_on_its_nodes():
+    """The NLP's map table: at every node, alpha * (occupancy blurred by one cell, bilinear between cell
+    centres, edge value continuing off the grid) + beta D + gamma U, the same as computed on the whole grid."""
+    cfg = planner_config(NO_CODEGEN)
+    for seed, xy in enumerate([(2.5, 2.5), (0.1, 0.3), (9.9, 9.7), (-3.0, 5.0), (5.0, 14.0)]):
+        cfg, data = problem(cfg, obstacles=3, static=0, seed=seed)
+        data = dataclasses.replace(data, x0=np.array([xy[0], xy[1], 0.0, 0.0, 0.0]))
+        win = ReachWindow(cfg)
+        (wx0, wy0), table = win.values(data)
+        assert table.shape == (win.nodes, win.nodes)
+        og = data.occupancy
+        ny, nx = og.shape
+        blurred = gaussian_filter(og.probabilities, 1.0, mode="nearest")
+        xs = wx0 + win.h * np.arange(win.nodes)
+        ys = wy0 + win.h * np.arange(win.nodes)
+        fx = np.clip((xs - og.origin[0]) / og.resolution - 0.5, 0, nx - 1)
+        fy = np.clip((ys - og.origin[1]) / og.resolution - 0.5, 0, ny - 1)
+        interp = RegularGridInterpolator((np.arange(ny), np.arange(nx)), blurred)
+        gy, gx = np.meshgrid(fy, fx, indexing="ij")
+        expected = cfg.risk.alpha * interp(np.stack([gy, gx], -1)) + map_gaussian_nodes(xs, ys, data, cfg)
+        np.testing.assert_allclose(table, expected, rtol=1e-12, atol=1e-12)
+        # the window holds every position reachable within the horizon
+        reach = cfg.v_max * cfg.prediction_horizon * cfg.dt
+        assert xs[0] <= xy[0] - reach and xs[-1] >= xy[0] + reach
+        assert ys[0] <= xy[1] - reach and ys[-1] >= xy[1] + reach
+
+
+# ----------------------------------------------------------------------------- exact pruning
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 10_000), st.floats(0.0, 1.25))
+def test_constraints_left_out_hold_for_every_feasible_rollout(seed, v0):
+    """A safety constraint (30) is left out at step i only if |mu - p_0| - reach_i - d_safe - c sqrt(lambda)
+    > 0.25 m; then every rollout that respects (4) and (28) satisfies it."""
+    cfg, data = problem(planner_config(NO_CODEGEN), obstacles=6, static=4, seed=seed)
+    data = dataclasses.replace(data, x0=np.array([data.x0[0], data.x0[1], 0.3, v0, 0.1]))
+    r = cfg.risk
+    rng = np.random.default_rng(seed)
+    u = rng.uniform([-1.0, -3.0], [3.0, 3.0], (64, cfg.prediction_horizon, 2))
+    _, x = clip_controls(u, data.x0, cfg)  # (64, N+1, 5) feasible rollouts
+    n = cfg.prediction_horizon
+    reach = reach_bound(data.x0, cfg) * cfg.dt * np.arange(1, n + 1)
+    kappa = rk.chance_quantile(r.chance_epsilon)
+    mean = np.transpose(data.obs_mean, (1, 0, 2))
+    ds = rk.safe_distance(cfg.robot_radius, data.obs_radius, r.d_margin)
+    sl = data.sqrt_lambda.T
+    bound = np.hypot(mean[..., 0] - data.x0[0], mean[..., 1] - data.x0[1]) - reach[:, None] - ds - max(
+        r.k_sigma, kappa) * sl
+    cov = np.transpose(data.obs_cov, (1, 0, 2, 3))
+    g = rk.safety_margin(
+        rk.NumpyOps, x[:, 1:, 0, None] - mean[None, ..., 0], x[:, 1:, 1, None] - mean[None, ..., 1],
+        cov[None, ..., 0, 0], cov[None, ..., 0, 1], cov[None, ..., 1, 1], sl[None], ds[None, None],
+        mode="chance", k_sigma=r.k_sigma, kappa=kappa, smooth=False,
+    )
+    assert np.all(g[:, bound > 0.25] > 0)
+    dist = np.hypot(x[:, 1:, 0] - data.x0[0], x[:, 1:, 1] - data.x0[1])
+    assert np.all(dist <= reach[None] + 1e-9)
+
+
+def test_nlp_solution_does_not_depend_on_the_slot_count_when_all_fit():
+    cfg_a, data = problem(planner_config(NO_CODEGEN), obstacles=3, static=2, seed=2)
+    cfg_b = planner_config({"solver": {"codegen": False, "constraint_slots": 40}})
+    a = IpoptSolver(cfg_a).solve(data, cold_guess(data, cfg_a))
+    b = IpoptSolver(cfg_b).solve(data, cold_guess(data, cfg_b))
+    assert a.success and b.success
+    np.testing.assert_allclose(a.controls, b.controls, atol=1e-4)
+
+
+# ----------------------------------------------------------------------------- solvers
+def test_fatrop_and_ipopt_solve_the_same_nlp():
+    cfg, data = problem(planner_config(NO_CODEGEN), obstacles=3, static=2, seed=2)
+    outs = [cls(cfg).solve(data, cold_guess(data, cfg)) for cls in (IpoptSolver, FatropSolver)]
+    assert all(o.success for o in outs), [o.message for o in outs]
+    np.testing.assert_allclose(outs[0].controls, outs[1].controls, atol=2e-3)
+    np.testing.assert_allclose(outs[0].states, outs[1].states, atol=2e-3)
+    cfg_f = planner_config({"solver": {"codegen": False, "type": "fatrop"}})
+    assert isinstance(make_solver(cfg_f), FatropSolver)
+
+
+def test_smooth_costs_of_fatrop_close_to_exact():
+    from riskmpc.planning.problem import evaluate_costs
+
+    cfg, data = problem(planner_config(NO_CODEGEN), obstacles=2, static=0, seed=1)
+    guess = cold_guess(data, cfg)
+    smooth = FatropSolver(cfg).symbolic_costs(data, guess.states, guess.controls, smooth=True)
+    exact = {k: float(v[0]) for k, v in evaluate_costs(guess.states[None], guess.controls[None], data, cfg).items()}
+    for name in ("tracking", "control", "smoothness", "terminal", "risk"):
+        assert smooth[name] == pytest.approx(exact[name], rel=0.05, abs=1e-3), name
+    # the map term: bilinear table of the blurred occupancy + D + U, close to the cell values
+    assert smooth["map"] == pytest.approx(exact["map"], rel=0.25)
+
+
+def test_warm_start_from_the_shifted_solution_converges_faster():
+    from riskmpc.planning.solvers import shifted_guess
+
+    cfg, data = problem(planner_config(NO_CODEGEN), obstacles=3, static=2, seed=3)
+    for cls in (IpoptSolver, FatropSolver):
+        solver = cls(cfg)
+        cold = solver.solve(data, cold_guess(data, cfg))
+        warm = solver.solve(data, shifted_guess(cold, data, cfg))
+        assert cold.success and warm.success
+        assert warm.iterations < cold.iterations
+
+
+@pytest.mark.parametrize("solver_type", ["ipopt", "fatrop", "sampling"])
+def test_time_budget_returns_a_usable_plan_with_its_status(solver_type):
+    """A solve over its budget stops and returns the best dynamically feasible rollout, flagged
+    ``time_limited``; the planner reports ``PlanStatus.TIME_LIMIT`` and applies a control within (28)."""
+    over = {"solver": {"codegen": False, "type": solver_type, "max_solve_ms": 1e-3, "samples": 64}}
+    cfg, data = problem(planner_config(over), obstacles=3, static=2, seed=4)
+    out = make_solver(cfg).solve(data, cold_guess(data, cfg))
+    assert out.success and (out.time_limited or solver_type == "sampling")
+    u, x = clip_controls(out.controls, data.x0, cfg)
+    np.testing.assert_allclose(u, out.controls, atol=1e-9)
+    np.testing.assert_allclose(x, out.states, atol=1e-9)
+    planner = Planner(cfg)
+    track = Track(id=1, times=np.array([0.0, 0.15]), positions=np.array([[4.0, 3.0], [3.9, 3.0]]))
+    obs = Observation(time=0.15, robot=RobotState(1.0, 1.0, 0.5, 0.3, 0.0), goal=(8.0, 8.0), tracks=[track])
+    r = planner.plan(obs)
+    if solver_type != "sampling":
+        assert r.status is PlanStatus.TIME_LIMIT
+        assert all("best rollout" in a["message"] for a in r.diagnostics["attempts"])
+    assert 0.0 <= r.control.v <= cfg.v_max and abs(r.control.w) <= cfg.w_max
+
+
+# ----------------------------------------------------------------------------- benchmark
+def test_bench_speed_json_structure(tmp_path, capsys):
+    import argparse
+
+    from riskmpc.bench.speed import add_bench_speed_parser
+
+    parser = argparse.ArgumentParser(prog="riskmpc")
+    add_bench_speed_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["bench-speed", "--obstacles", "1,3", "--steps", "3", "--solver", "sampling",
+                              "--json", "--out", str(tmp_path)])
+    assert args.func(args) == 0
+    printed = json.loads(capsys.readouterr().out)
+    written = json.loads((tmp_path / "bench_speed.json").read_text())
+    assert printed == written
+    assert (tmp_path / "bench_speed.png").stat().st_size > 1000
+    cases = printed["cases"]
+    assert [c["obstacles"] for c in cases] == [1, 3]
+    for c in cases:
+        assert c["solver"] == "sampling" and c["predictor"] == "cv"
+        for key in ("total_ms", "predict_ms", "map_ms", "solve_ms", "do_mpc_ms"):
+            assert set(c[key]) == {"p50", "p90", "p99", "max"}, key
+            assert all(v is not None and v >= 0 for v in c[key].values())
+            assert c[key]["p50"] <= c[key]["p90"] <= c[key]["p99"] <= c[key]["max"]
+        assert c["total_ms"]["max"] >= c["solve_ms"]["p50"] * 0  # structure only, never a speed claim
+        assert c["do_mpc_ratio"] > 0
+        assert sum(c["status"].values()) == 3
+
+
+def test_bench_speed_rejects_bad_arguments():
+    from riskmpc.bench.speed import speed_scenario
+
+    with pytest.raises(ValueError, match="obstacles"):
+        speed_scenario(-1)
+    with pytest.raises(ValueError, match="steps"):
+        speed_scenario(3, steps=1)
+    sc = speed_scenario(4, steps=5, solver="fatrop")
+    assert len(sc.world.moving_obstacles) == 4 and sc.planner.solver.type == "fatrop"
+    assert sc.world.sensor.track_range > 20.0  # every walker is tracked
+
+
+@pytest.mark.slow
+def test_compiled_nlp_is_cached_and_gives_the_same_plan(tmp_path):
+    """With a C compiler, the NLP is compiled once into the cache folder and reused by a new solver; the
+    compiled functions give the same solution as the CasADi virtual machine."""
+    import shutil
+
+    if shutil.which("gcc") is None and shutil.which("cc") is None:
+        pytest.skip("no C compiler")
+    over = {"solver": {"type": "fatrop", "codegen_dir": str(tmp_path), "codegen_after": 0}}
+    cfg, data = problem(planner_config(over), obstacles=3, static=2, seed=2)
+    vm = FatropSolver(planner_config({"solver": {"type": "fatrop", "codegen": False}}))
+    ref = vm.solve(data, cold_guess(data, cfg))
+    s = FatropSolver(cfg)
+    s.solve(data, cold_guess(data, cfg))
+    assert s.wait_until_compiled(timeout=900), s.codegen_error
+    assert len(list(tmp_path.glob("*.so"))) == 1
+    out = s.solve(data, cold_guess(data, cfg))
+    assert out.extra["compiled"]
+    np.testing.assert_allclose(out.controls, ref.controls, atol=1e-6)
+    again = FatropSolver(cfg)
+    out2 = again.solve(data, cold_guess(data, cfg))
+    assert out2.extra["compiled"] and again.builds == 1  # loaded from the cache at the first build
+
+
+def test_paper_config_still_valid_for_every_solver():
+    for solver in ("ipopt", "fatrop", "sampling"):
+        cfg = load_config("paper", {"planner": {"solver": {"type": solver, "codegen": False}}})
+        assert cfg.planner.solver.type == solver
