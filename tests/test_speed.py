@@ -214,8 +214,7 @@ def test_bench_speed_json_structure(tmp_path, capsys):
             assert set(c[key]) == {"p50", "p90", "p99", "max"}, key
             assert all(v is not None and v >= 0 for v in c[key].values())
             assert c[key]["p50"] <= c[key]["p90"] <= c[key]["p99"] <= c[key]["max"]
-        assert c["total_ms"]["max"] >= c["solve_ms"]["p50"] * 0  # structure only, never a speed claim
-        assert c["do_mpc_ratio"] > 0
+        assert c["do_mpc_ratio"] > 0 and c["do_mpc_solve_ratio"] > 0
         assert sum(c["status"].values()) == 3
 
 

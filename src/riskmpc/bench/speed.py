@@ -13,7 +13,9 @@ walkers (random start, heading and speed 0.3-0.8 m/s, reflecting border, all of 
 
 In the same process, on the same problem at the same step (the planner's state, prediction and static
 points), the do-mpc reference (``riskmpc.bench.do_mpc_reference``) runs ``make_step``; its time is
-``do_mpc_ms`` and ``do_mpc_ratio`` = p50(do_mpc_ms) / p50(total_ms). The first planning call of a case
+``do_mpc_ms``, ``do_mpc_ratio`` = p50(do_mpc_ms) / p50(total_ms) (the whole planning step against
+``make_step``) and ``do_mpc_solve_ratio`` = p50(do_mpc_ms) / p50(solve_ms) (the solve alone, which is all
+``make_step`` does). The first planning call of a case
 (building, and possibly compiling, the solver) is excluded from the percentiles and reported as
 ``build_ms``. Speed is measured here only; no unit test asserts on it.
 """
@@ -182,6 +184,8 @@ def run_case(scenario: ScenarioConfig, *, do_mpc: bool = True, progress: bool = 
     case["do_mpc_ms"] = percentiles(ref_ms) if ref_ms else None
     p50_total = case["total_ms"]["p50"]
     case["do_mpc_ratio"] = (case["do_mpc_ms"]["p50"] / p50_total) if ref_ms and p50_total else None
+    p50_solve = case["solve_ms"]["p50"]
+    case["do_mpc_solve_ratio"] = (case["do_mpc_ms"]["p50"] / p50_solve) if ref_ms and p50_solve else None
     case["iterations_p50"] = float(np.median(iterations)) if iterations else 0.0
     case["build_ms"] = build_ms
     case["do_mpc_build_ms"] = ref_build_ms if ref is not None else None
@@ -246,15 +250,16 @@ def format_table(result: dict[str, Any]) -> str:
         return " ".join(f"{(s[k] if s[k] is not None else float('nan')):6.2f}" for k in ("p50", "p90", "p99", "max"))
 
     head = (f"{'n':>3s} {'solver':9s} {'pred':6s} | {'total p50/p90/p99/max':27s} | {'predict':27s} | "
-            f"{'map':27s} | {'solve':27s} | {'do-mpc make_step':27s} | ratio  iters status")
+            f"{'map':27s} | {'solve':27s} | {'do-mpc make_step':27s} | ratio total/solve  iters status")
     lines = [head, "-" * len(head)]
     for c in result["cases"]:
-        ratio = f"{c['do_mpc_ratio']:5.1f}x" if c.get("do_mpc_ratio") else "   -  "
+        ratio = (f"{c['do_mpc_ratio']:5.1f}x {c['do_mpc_solve_ratio']:5.1f}x" if c.get("do_mpc_ratio")
+                 else "    -      -  ")
         status = ",".join(f"{k}:{v}" for k, v in sorted(c["status"].items()))
         lines.append(
             f"{c['obstacles']:3d} {c['solver']:9s} {c['predictor']:6s} | {cell(c['total_ms'])} | "
             f"{cell(c['predict_ms'])} | {cell(c['map_ms'])} | {cell(c['solve_ms'])} | {cell(c.get('do_mpc_ms'))} | "
-            f"{ratio} {c['iterations_p50']:5.1f} {status}"
+            f"{ratio}      {c['iterations_p50']:5.1f} {status}"
         )
     meta = result.get("meta", {})
     if meta.get("load_average_start") is not None:

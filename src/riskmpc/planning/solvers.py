@@ -2,30 +2,38 @@
 
 Gradient-based (``IpoptSolver``, ``FatropSolver``): one CasADi SX NLP, multiple shooting, ordered stage-wise
 (x_0, u_0, x_1, u_1, ..., x_N) so that a structure-exploiting interior point (fatrop, shipped with CasADi)
-can factorise it by a Riccati recursion; IPOPT solves the very same NLP. Everything that changes between
-planning steps is an NLP parameter, so the NLP is built once per *layout* (obstacle and static-point slot
-counts) and, with ``solver.codegen``, compiled to C once per layout and machine (a shared library cached on
-disk under a hash of the NLP). Cost terms are the smooth forms of ``riskmpc.planning.risk``:
+factorises it by a Riccati recursion over the stages; IPOPT solves the very same NLP. Everything that changes
+between planning steps is an NLP parameter, so the NLP is built once per *layout* (numbers of obstacle and
+constraint slots). Cost terms are the smooth forms of ``riskmpc.planning.risk``:
 
 * tracking, control, smoothness and terminal terms of (26) with Q, R, S, P; the state carries the previous
-  control so that Delta u_i = u_i - u_{i-1} is a per-stage term, and the per-step safety slack S_i;
-* collision risk w_r sum_j C^(j)_{k+i} (21)-(25) of *every* predicted obstacle (slots padded by masks);
-* the map term w_r rho R_k(p_i) of (27): R = alpha p + beta D + gamma U (16)-(18) is evaluated on the nodes
-  of a small window around the robot that contains every position reachable within the horizon
-  (``ReachWindow``: spacing half a grid cell, the occupancy blurred by one cell as before) and interpolated
-  bilinearly at the rollout positions; D and U are the exact sums over all obstacles and horizon steps at
-  the nodes (``problem.map_gaussian_nodes``). This replaces an O(N^2 J) Gaussian sum per stage inside the NLP
-  by a table of about 2700 numbers per solve; the interpolation error is below h^2 / 8 max|R''|;
-* safety constraints (29)/(30) g_ij + S_i >= 0 with an exact L1 penalty on S_i >= 0, only for the obstacles
-  whose constraint can become active: |mu - p_0| > reach_i + d_safe + c sqrt(lambda_max) (reach_i the
-  farthest the robot can drive in i steps, c the inflation/chance factor) proves g_ij > 0 for every
-  dynamically feasible rollout, so such a constraint is left out exactly; at most ``solver.constraint_slots``
-  nearest obstacles per step keep one (the others still enter the risk cost), as do the static points.
+  control, so that Delta u_i = u_i - u_{i-1} is a per-stage term, and the per-step safety slack S_i;
+* collision risk w_r sum_j C^(j)_{k+i} (21)-(25) of *every* predicted obstacle (unused slots masked);
+* the map term w_r rho R_k(p_i) of (27): R = alpha p + beta D + gamma U (16)-(18) is tabulated on the nodes
+  of a window around the robot holding every position reachable within the horizon (``ReachWindow``:
+  spacing half a grid cell, the occupancy blurred by one cell as before, D and U exact at the nodes,
+  ``problem.map_gaussian_nodes``) and interpolated bilinearly at the rollout positions. This replaces the
+  O(N^2 J) Gaussian sum per stage inside the NLP by a table of ~3000 numbers per solve (interpolation error
+  below h^2 / 8 max|R''| between nodes, none at the nodes);
+* safety constraints (29)/(30) g_ij + S_i >= 0, S_i >= 0 with an exact L1 penalty on S_i, in
+  ``solver.constraint_slots`` slots per step shared by moving obstacles and static points. A constraint with
+  |c - p_0| - reach_i - d_safe - c_j sqrt(lambda_max) > 0.25 m (reach_i: the farthest any feasible rollout
+  gets in i steps) holds for every dynamically feasible rollout and is left out exactly; the live ones are
+  ranked by the same margin measured from the warm start's position at step i and the most threatening fill
+  the slots (``dropped_constraints`` counts the live ones that did not fit; they still enter the risk cost).
 
-Primal and dual warm start from the shifted previous solution. The time budget ``solver.max_solve_ms``:
-IPOPT stops at its wall-time limit; both stop at ``max_iter``; a solve that ran out of time or iterations
-returns the best dynamically feasible rollout (the iterate's controls or the warm start, whichever has the
-lower exact cost) with ``time_limited`` set, so a step never stalls the robot.
+The per-step obstacle terms are CasADi functions called at every stage in the compiled variant, so that with
+``solver.codegen`` the NLP compiles (gcc, in a background thread, once ``codegen_after`` solves have shown
+it is used) to a small shared library, cached on disk under a hash of the NLP and loaded by later runs; the
+CasADi virtual machine solves until it is ready, or always when there is no C compiler. Solvers are called
+through a CasADi FunctionBuffer on preallocated NumPy arrays. Primal and dual warm start from the shifted
+previous solution.
+
+Time budget ``solver.max_solve_ms``: IPOPT stops at its wall-time limit; fatrop has none, so its iteration
+limit is lowered when the measured time per iteration says that ``max_iter`` of them would not fit. A
+solve that runs out of time or iterations returns the best dynamically feasible rollout (the iterate's
+controls or the warm start, whichever has the lower exact cost) with ``time_limited`` set, so a step never
+stalls the robot.
 
 ``SamplingSolver``: MPPI (Williams et al.), vectorised NumPy, evaluating the paper's exact piecewise cost
 (``riskmpc.planning.problem.evaluate_costs``); control limits (28) are enforced in the rollout by clipping.
