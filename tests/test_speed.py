@@ -244,14 +244,15 @@ def test_compiled_nlp_is_cached_and_gives_the_same_plan(tmp_path):
     ref = vm.solve(data, cold_guess(data, cfg))
     s = FatropSolver(cfg)
     s.solve(data, cold_guess(data, cfg))
-    assert s.wait_until_compiled(timeout=900), s.codegen_error
-    assert len(list(tmp_path.glob("*.so"))) == 1
+    assert s.variant == "vm"
+    assert s.wait_until_compiled(timeout=900, fastest=False), s.codegen_error
+    assert len(list(tmp_path.glob("*.so"))) == 1 and s.variant == "calls"
     out = s.solve(data, cold_guess(data, cfg))
-    assert out.extra["compiled"]
+    assert out.extra["compiled"] == "calls"
     np.testing.assert_allclose(out.controls, ref.controls, atol=1e-6)
     again = FatropSolver(cfg)
     out2 = again.solve(data, cold_guess(data, cfg))
-    assert out2.extra["compiled"] and again.builds == 1  # loaded from the cache at the first build
+    assert out2.extra["compiled"] == "calls" and again.builds == 1  # loaded from the cache at the first build
 
 
 def test_paper_config_still_valid_for_every_solver():

@@ -189,7 +189,7 @@ def run_case(scenario: ScenarioConfig, *, do_mpc: bool = True, progress: bool = 
     case["iterations_p50"] = float(np.median(iterations)) if iterations else 0.0
     case["build_ms"] = build_ms
     case["do_mpc_build_ms"] = ref_build_ms if ref is not None else None
-    case["compiled"] = bool(getattr(planner.solver, "compiled", False))
+    case["compiled"] = getattr(planner.solver, "variant", None)  # "vm", "calls", "inline" (None: not an NLP)
     if getattr(planner.solver, "codegen_error", None):
         case["codegen_error"] = planner.solver.codegen_error
     case["status"] = dict(statuses)

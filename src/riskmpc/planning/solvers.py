@@ -302,10 +302,11 @@ class _Compiled:
 
     STALE_S = 3600.0
 
-    def __init__(self, source: Callable[[], str], target: Path, compiler: str) -> None:
+    def __init__(self, source: Callable[[], str], target: Path, compiler: str, opt: str = "-O2") -> None:
         """``source`` generates the C code (in the background thread too: building the compact NLP and its
         derivatives takes a few hundred milliseconds, of which the main thread only loses the GIL slices)."""
         self.target = target
+        self.opt = opt
         self.error: str | None = None
         self.done = threading.Event()
         self._thread = threading.Thread(target=self._run, args=(source, compiler), daemon=True)
@@ -348,11 +349,11 @@ class _Compiled:
                 return
             src.write_text(text)
             script = (
-                '"$0" -O2 -fPIC -shared -x c "$1" -o "$2" -lm && mv -f "$2" "$3"; st=$?; rm -f "$1" "$2" "$4"; '
+                '"$0" "$5" -fPIC -shared -x c "$1" -o "$2" -lm && mv -f "$2" "$3"; st=$?; rm -f "$1" "$2" "$4"; '
                 "exit $st"
             )
             proc = subprocess.run(
-                ["sh", "-c", script, compiler, str(src), str(tmp), str(self.target), str(lock)],
+                ["sh", "-c", script, compiler, str(src), str(tmp), str(self.target), str(lock), self.opt],
                 capture_output=True, text=True, timeout=self.STALE_S, start_new_session=True,
             )
             if proc.returncode != 0 or not self.target.exists():
@@ -579,7 +580,7 @@ class _StageNlp:
         self.opts = opts
         self.nlp = nlp
         self.np = int(params.shape[0])
-        self.compiled = False
+        self.variant = "vm"  # "vm" (CasADi virtual machine), "calls" or "inline" (compiled libraries)
         self.library: Path | None = None
         self._bind(ca.nlpsol(f"riskmpc_{plugin}", plugin, nlp, opts))
         self._compile: _Compiled | None = None
@@ -611,7 +612,7 @@ class _StageNlp:
             opts["fatrop"] = dict(opts["fatrop"], max_iter=int(max_iter))
         else:
             opts["ipopt.max_iter"] = int(max_iter)
-        source: Any = str(self.library) if self.compiled and self.library is not None else self.nlp
+        source: Any = str(self.library) if self.library is not None else self.nlp
         self._bind(ca.nlpsol(f"riskmpc_{self.plugin}", self.plugin, source, opts))
         self.opts, self.max_iter = opts, int(max_iter)
 
@@ -621,56 +622,75 @@ class _StageNlp:
         return dict(self._buf.stats())
 
     # ------------------------------------------------------------------ codegen
-    def cache_key(self) -> str:
-        """sha256 of everything the generated C depends on: CasADi version, plugin, options, the NLP (the
-        compiled variant with called step functions is a deterministic rewrite of this one)."""
+    @property
+    def compiled(self) -> bool:
+        return self.variant != "vm"
+
+    def cache_key(self, variant: str) -> str:
+        """sha256 of everything the generated C of ``variant`` depends on: CasADi version, plugin, the NLP
+        (the "calls" variant, with called step functions, is a deterministic rewrite of this one)."""
         if self._key is None:
             h = hashlib.sha256()
             # the solver's options (tolerances, iteration limits) do not change the generated functions
-            h.update(f"{_FORMULATION}|calls|{ca.__version__}|{self.plugin}".encode())
+            h.update(f"{_FORMULATION}|{ca.__version__}|{self.plugin}".encode())
             h.update(ca.Function("nlp", [self.nlp["x"], self.nlp["p"]], [self.nlp["f"], self.nlp["g"]]).serialize()
                      .encode())
             self._key = h.hexdigest()[:24]
-        return self._key
+        return f"{variant}_{self._key}"
+
+    def _library(self, cache: Path, variant: str) -> Path:
+        return cache / f"riskmpc_{self.plugin}_{self.cache_key(variant)}.so"
 
     def try_load(self, cache: Path) -> bool:
-        """Use the compiled library if it is in the cache (returns whether the solver is now compiled)."""
-        if self.compiled:
-            return True
+        """Use the best compiled library in the cache: the inline one (fastest), else the compact one with
+        called step functions (quick to compile). Returns whether the solver now runs compiled code."""
         if self._compile is not None and not self._compile.done.is_set():
-            return False
-        lib = cache / f"riskmpc_{self.plugin}_{self.cache_key()}.so"
-        if lib.is_file():
-            try:
-                self._bind(ca.nlpsol(f"riskmpc_{self.plugin}", self.plugin, str(lib), self.opts))
-                self.compiled = True
-                self.library = lib
-            except RuntimeError:  # a stale or broken library: drop it and stay on the virtual machine
-                lib.unlink(missing_ok=True)
+            return self.compiled
+        for variant in ("inline", "calls"):
+            if variant == self.variant:
+                break
+            lib = self._library(cache, variant)
+            if lib.is_file():
+                try:
+                    self._bind(ca.nlpsol(f"riskmpc_{self.plugin}", self.plugin, str(lib), self.opts))
+                    self.variant, self.library = variant, lib
+                    break
+                except RuntimeError:  # a stale or broken library: drop it
+                    lib.unlink(missing_ok=True)
         return self.compiled
 
     def start_compile(self, cache: Path) -> str | None:
-        """Generate the C code of the solver's functions and compile it in the background. Returns an error
+        """Generate the C code of the next variant ("calls", compiled with -O2 in seconds, then "inline",
+        -O1, a minute or more but about 1.5x faster) and compile it in the background. Returns an error
         message if that is impossible (no compiler), else None."""
-        if self.compiled or self._compile is not None:
-            return self._compile.error if self._compile is not None else None
+        if self._compile is not None and not self._compile.done.is_set():
+            return None
+        if self._compile is not None and self._compile.error:
+            return self._compile.error
+        if self.variant == "inline" or self._library(cache, "inline").is_file():
+            return None
+        variant = "calls" if self.variant == "vm" and not self._library(cache, "calls").is_file() else "inline"
         cc = _compiler()
         if cc is None:
             return "no C compiler found (set CC); using the CasADi virtual machine"
         cache.mkdir(parents=True, exist_ok=True)
         _Compiled.cleanup(cache)
-        lib = cache / f"riskmpc_{self.plugin}_{self.cache_key()}.so"
 
         def source() -> str:
-            compact = _StageNlp(self.cfg, self.lay, self.window, self.plugin, calls=True)
+            nlp = _StageNlp(self.cfg, self.lay, self.window, self.plugin, calls=variant == "calls")
             gen = ca.CodeGenerator(f"riskmpc_{self.plugin}")
-            gen.add(compact.solver.oracle())  # "nlp": (x, p) -> (f, g), as generate_dependencies writes it
-            for name in compact.solver.get_function():  # nlp_f, nlp_g, nlp_grad_f, nlp_jac_g, nlp_hess_l, ...
-                gen.add(compact.solver.get_function(name))
+            gen.add(nlp.solver.oracle())  # "nlp": (x, p) -> (f, g), as generate_dependencies writes it
+            for name in nlp.solver.get_function():  # nlp_f, nlp_g, nlp_grad_f, nlp_jac_g, nlp_hess_l, ...
+                gen.add(nlp.solver.get_function(name))
             return str(gen.dump())
 
-        self._compile = _Compiled(source, lib, cc)
+        opt = "-O2" if variant == "calls" else "-O1"
+        self._compile = _Compiled(source, self._library(cache, variant), cc, opt)
         return None
+
+    @property
+    def compiling(self) -> bool:
+        return self._compile is not None and not self._compile.done.is_set()
 
     def wait(self, timeout: float | None = None) -> bool:
         if self._compile is not None:
@@ -735,10 +755,10 @@ class _GradientSolver:
 
     def _maybe_compile(self, nlp: _StageNlp, force: bool = False) -> None:
         sc = self.cfg.solver
-        if not sc.codegen or nlp.compiled:
+        if not sc.codegen or nlp.variant == "inline" or nlp.compiling:
             return
         cache = codegen_cache_dir(self.cfg)
-        if nlp.try_load(cache):
+        if nlp.try_load(cache) and nlp.variant == "inline":
             return
         count = self._solves.get(nlp.lay, 0)
         if force or count >= sc.codegen_after:
@@ -746,21 +766,37 @@ class _GradientSolver:
             if err is not None:
                 self.codegen_error = err
 
-    def wait_until_compiled(self, timeout: float | None = None) -> bool:
-        """Compile the current NLP now (if codegen is on) and block until the library is loaded. Returns
-        whether the solver now runs compiled code. For benchmarks; a robot need not call it."""
+    def wait_until_compiled(self, timeout: float | None = None, fastest: bool = True) -> bool:
+        """Compile the current NLP now (if codegen is on) and block until a library is loaded (with
+        ``fastest``, the inline one). Returns whether the solver now runs compiled code. For benchmarks and
+        start-up; a robot need not call it (the compilation then runs in the background)."""
         nlp = self._nlp
         if nlp is None or not self.cfg.solver.codegen:
             return False
-        self._maybe_compile(nlp, force=True)
-        nlp.wait(timeout)
-        if nlp.compile_error:
-            self.codegen_error = nlp.compile_error
-        return nlp.try_load(codegen_cache_dir(self.cfg))
+        deadline = None if timeout is None else time.monotonic() + timeout
+        cache = codegen_cache_dir(self.cfg)
+        while True:
+            self._maybe_compile(nlp, force=True)
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            nlp.wait(left)
+            if nlp.compile_error:
+                self.codegen_error = nlp.compile_error
+                break
+            nlp.try_load(cache)
+            if nlp.variant == "inline" or (nlp.compiled and not fastest) or nlp._compile is None:
+                break
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+        return nlp.compiled
 
     @property
     def compiled(self) -> bool:
         return self._nlp is not None and self._nlp.compiled
+
+    @property
+    def variant(self) -> str:
+        """How the current NLP runs: "vm" (CasADi virtual machine), "calls" or "inline" (compiled)."""
+        return "vm" if self._nlp is None else self._nlp.variant
 
     # ------------------------------------------------------------------ parameters
     def parameters(self, data: ProblemData, guess: Guess | None = None) -> tuple[FloatArray, _Layout]:
@@ -945,7 +981,7 @@ class _GradientSolver:
         bviol = float(np.max(np.maximum(lbx - z, 0.0) + np.maximum(z - ubx, 0.0))) if finite else math.inf
         feasible = finite and max(viol, bviol) < 1e-4
         extra: dict[str, Any] = {"constraint_violation": viol, "dropped_constraints": self._dropped,
-                                 "compiled": nlp.compiled, "plugin": self.plugin, "build_ms": t_build * 1e3}
+                                 "compiled": nlp.variant, "plugin": self.plugin, "build_ms": t_build * 1e3}
         time_limited = False
         if not (ok and feasible) and (out_of_time or out_of_iter):
             # budget exhausted: the best dynamically feasible rollout of the iterate and of the warm start
