@@ -139,6 +139,12 @@ def clip_controls(controls: FloatArray, x0: FloatArray, cfg: PlannerConfig) -> t
     u = np.array(controls, dtype=float, copy=True)
     if u.ndim == 2 and np.ndim(x0) == 1:
         return _clip_single(u, np.asarray(x0, dtype=float), cfg)
+    if u.ndim > 2 and np.ndim(x0) == 1:
+        lead, n = u.shape[:-2], u.shape[-2]
+        flat = u.reshape(-1, n, 2)
+        states_flat = np.empty((flat.shape[0], n + 1, 5))
+        _clip_batch(flat, np.asarray(x0, dtype=float), cfg, states_flat)
+        return flat.reshape(u.shape), states_flat.reshape(lead + (n + 1, 5))
     n = u.shape[-2]
     params = UnicycleParams(cfg.tau_v, cfg.tau_w)
     states = np.empty(u.shape[:-2] + (n + 1, 5))
@@ -153,6 +159,31 @@ def clip_controls(controls: FloatArray, x0: FloatArray, cfg: PlannerConfig) -> t
         u[..., i, 1] = np.clip(u[..., i, 1], lo, hi)
         states[..., i + 1, :] = step(states[..., i, :], u[..., i, :], cfg.dt, params)
     return u, states
+
+
+def _clip_batch(u: FloatArray, x0: FloatArray, cfg: PlannerConfig, states: FloatArray) -> None:
+    """``clip_controls`` in place for a batch u (B, N, 2) into preallocated states (B, N+1, 5): the same
+    projection and the same arithmetic of eq. (4) as ``riskmpc.dynamics.step``, without temporaries per step."""
+    n = u.shape[1]
+    dt, tv, tw = cfg.dt, cfg.tau_v, cfg.tau_w
+    span = tw * cfg.angular_accel_max
+    states[:, 0, :] = x0
+    for i in range(n):
+        xi, xn = states[:, i, :], states[:, i + 1, :]
+        np.clip(u[:, i, 0], cfg.v_min, cfg.v_max, out=u[:, i, 0])
+        w_i = xi[:, 4]
+        lo = np.maximum(-cfg.w_max, w_i - span)
+        hi = np.maximum(np.minimum(cfg.w_max, w_i + span), lo)
+        np.clip(u[:, i, 1], lo, hi, out=u[:, i, 1])
+        np.multiply(xi[:, 3], dt, out=xn[:, 0])  # X + (dt v) cos(psi), in the order of dynamics.step
+        xn[:, 1] = xn[:, 0]
+        xn[:, 0] *= np.cos(xi[:, 2])
+        xn[:, 0] += xi[:, 0]
+        xn[:, 1] *= np.sin(xi[:, 2])
+        xn[:, 1] += xi[:, 1]
+        xn[:, 2] = xi[:, 2] + dt * xi[:, 4]
+        xn[:, 3] = xi[:, 3] + dt * (-xi[:, 3] / tv + u[:, i, 0] / tv)
+        xn[:, 4] = xi[:, 4] + dt * (-xi[:, 4] / tw + u[:, i, 1] / tw)
 
 
 def _clip_single(u: FloatArray, x0: FloatArray, cfg: PlannerConfig) -> tuple[FloatArray, FloatArray]:
@@ -1211,6 +1242,9 @@ class SamplingSolver:
         sc = cfg.solver
         self.rng = np.random.default_rng(sc.seed)
         self.sigma = np.array([sc.noise_v, sc.noise_w])
+        # buffers reused by every iteration of every solve (samples x horizon)
+        self._cand = np.empty((sc.samples, self.n, 2))
+        self._states = np.empty((sc.samples, self.n + 1, 5))
 
     def reseed(self, seed: int) -> None:
         self.rng = np.random.default_rng(seed)
@@ -1229,17 +1263,19 @@ class SamplingSolver:
         time_limited = False
         for it in range(sc.iterations):
             iters = it + 1
-            eps = self.rng.standard_normal((sc.samples, n, 2)) * self.sigma
-            cand = nominal[None] + eps
-            cand[0] = nominal
-            cand[1] = np.array([0.0 if cfg.v_min <= 0 else cfg.v_min, 0.0])
-            u, x = clip_controls(cand, data.x0, cfg)
+            u, x = self._cand, self._states
+            self.rng.standard_normal(out=u)  # the same draws as standard_normal((samples, N, 2))
+            u *= self.sigma
+            u += nominal[None]
+            u[0] = nominal
+            u[1] = (0.0 if cfg.v_min <= 0 else cfg.v_min, 0.0)
+            _clip_batch(u, data.x0, cfg, x)
             terms = evaluate_costs(x, u, data, cfg, table)
             total = sum(terms.values())
             total = np.where(np.isfinite(total), total, np.inf)
             k = int(np.argmin(total))
             if total[k] < best_j:
-                best_j, best_u, best_x = float(total[k]), u[k], x[k]
+                best_j, best_u, best_x = float(total[k]), u[k].copy(), x[k].copy()
             finite = np.isfinite(total)
             if not finite.any():
                 break
