@@ -81,7 +81,10 @@ __all__ = [
     "Solver",
     "clip_controls",
     "codegen_cache_dir",
+    "cold_guess",
     "make_solver",
+    "reach_bound",
+    "shifted_guess",
 ]
 
 _FAR = 1.0e3  # m: where unused obstacle and static-point slots sit
