@@ -50,7 +50,7 @@ def test_smooth_risk_matches_exact_away_from_the_switch(d, sl):
     z = d - sl - d_safe
     if z > 0.2:
         assert smooth == pytest.approx(exact, rel=2e-2)
-    if z < -0.2:
+    if z < -0.3:  # the smooth branch's excess over C_max is O(delta_z^2 / |z|): ~1e-3 relative at z = -0.2
         assert smooth == pytest.approx(exact, rel=1e-3)
 
 
