@@ -97,3 +97,40 @@ def test_covariances_spd_for_any_irregular_track(n, gaps, seed):
     cov = pred.cov[0]
     assert np.allclose(cov, np.swapaxes(cov, -1, -2))
     assert np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+def _reference_kalman(track, horizon, dt, now, q=0.5, r=0.05**2, s0=1.0):
+    """Textbook 4-state Kalman filter and step-wise propagation through A_o of (9)."""
+    m = np.array([*track.positions[0], 0.0, 0.0])
+    p = np.diag([r, r, s0**2, s0**2])
+    h = np.eye(2, 4)
+    for k in range(1, len(track)):
+        g = track.times[k] - track.times[k - 1]
+        a = cv_transition(g)
+        m, p = a @ m, a @ p @ a.T + white_acceleration_noise(g, q)
+        s = h @ p @ h.T + r * np.eye(2)
+        kk = p @ h.T @ np.linalg.inv(s)
+        m = m + kk @ (track.positions[k] - h @ m)
+        p = (np.eye(4) - kk @ h) @ p
+    gap = now - track.times[-1]
+    a = cv_transition(gap)
+    m, p = a @ m, a @ p @ a.T + white_acceleration_noise(gap, q)
+    means, covs = [], []
+    a, qd = cv_transition(dt), white_acceleration_noise(dt, q)
+    for _ in range(horizon):
+        m, p = a @ m, a @ p @ a.T + qd
+        means.append(m[:2])
+        covs.append(p[:2, :2])
+    return np.array(means), np.array(covs)
+
+
+def test_equals_textbook_kalman_through_A_o():
+    rng = np.random.default_rng(7)
+    for n in (1, 2, 7, 20):
+        times = np.cumsum(rng.uniform(0.05, 0.3, n))
+        tr = Track(id=0, times=times, positions=np.cumsum(rng.normal(0, 0.2, (n, 2)), axis=0))
+        now = float(times[-1]) + 0.2
+        pred = ConstantVelocityPredictor(accel_noise=0.5, position_noise=0.05).predict([tr], 12, 0.15, now=now)
+        mean, cov = _reference_kalman(tr, 12, 0.15, now)
+        np.testing.assert_allclose(pred.mean[0], mean, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(pred.cov[0], cov, rtol=1e-9, atol=1e-12)

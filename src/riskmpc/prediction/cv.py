@@ -73,48 +73,57 @@ class ConstantVelocityPredictor:
         self.initial_speed_std = float(initial_speed_std)
         self.max_history = int(max_history)
 
-    def filter(self, track: Track) -> tuple[FloatArray, FloatArray, float]:
-        """Kalman-filtered state [x, y, vx, vy] and 4x4 covariance at the track's last time stamp."""
+    def _filter_axis(self, track: Track) -> tuple[FloatArray, FloatArray, tuple[float, float, float], float]:
+        """Kalman filter of (9) on both axes at once. With identical measurement noise, process noise and prior
+        on x and y, the two axes share one 2x2 covariance [[a, b], [b, c]] over (position, velocity); the means
+        differ. Returns (positions (2,), velocities (2,), (a, b, c), last time stamp)."""
         times = track.times[-self.max_history :]
         pos = track.positions[-self.max_history :]
         r = self.position_noise**2
-        m = np.array([pos[0, 0], pos[0, 1], 0.0, 0.0])
-        p = np.diag([r, r, self.initial_speed_std**2, self.initial_speed_std**2])
-        h = np.zeros((2, 4))
-        h[0, 0] = h[1, 1] = 1.0
-        r_mat = np.eye(2) * r
+        q = self.accel_noise
+        p = pos[0].astype(float).copy()
+        v = np.zeros(2)
+        a, b, c = r, 0.0, self.initial_speed_std**2
         for k in range(1, times.size):
-            gap = float(times[k] - times[k - 1])
-            a = cv_transition(gap)
-            m = a @ m
-            p = a @ p @ a.T + white_acceleration_noise(gap, self.accel_noise)
-            s = h @ p @ h.T + r_mat
-            gain = np.linalg.solve(s, h @ p).T
-            m = m + gain @ (pos[k] - h @ m)
-            # Joseph form keeps P symmetric positive definite
-            i_kh = np.eye(4) - gain @ h
-            p = i_kh @ p @ i_kh.T + gain @ r_mat @ gain.T
-        return m, 0.5 * (p + p.T), float(times[-1])
+            h = float(times[k] - times[k - 1])
+            # predict: F = [[1, h], [0, 1]], Q = q [[h^3/3, h^2/2], [h^2/2, h]]
+            p = p + h * v
+            a, b, c = a + 2 * h * b + h * h * c + q * h**3 / 3, b + h * c + q * h * h / 2, c + q * h
+            # update with the observed position (H = [1, 0]), Joseph-equivalent symmetric form for 2x2
+            s_ = a + r
+            ka, kb = a / s_, b / s_
+            innov = pos[k] - p
+            p = p + ka * innov
+            v = v + kb * innov
+            a, b, c = (1 - ka) * a, (1 - ka) * b, c - kb * b
+        return p, v, (a, b, c), float(times[-1])
+
+    def filter(self, track: Track) -> tuple[FloatArray, FloatArray, float]:
+        """Kalman-filtered state [x, y, vx, vy] and 4x4 covariance at the track's last time stamp."""
+        p, v, (a, b, c), t_last = self._filter_axis(track)
+        cov = np.zeros((4, 4))
+        for axis in (0, 1):
+            idx = np.array([axis, axis + 2])
+            cov[np.ix_(idx, idx)] = [[a, b], [b, c]]
+        return np.concatenate([p, v]), cov, t_last
 
     def predict(self, tracks: Sequence[Track], horizon: int, dt: float, now: float | None = None) -> Prediction:
+        """Means and covariances at now + i dt, i = 1..horizon. Propagating (9) with Q_eta step by step equals
+        the closed form P(t) = F(t) P F(t)^T + Q(t) of the continuous white-acceleration model, used here."""
         _check_args(horizon, dt)
         j = len(tracks)
         mean = np.empty((j, horizon, 2))
-        cov = np.empty((j, horizon, 2, 2))
-        a = cv_transition(dt)
-        q = white_acceleration_noise(dt, self.accel_noise)
+        cov = np.zeros((j, horizon, 2, 2))
+        steps = np.arange(1, horizon + 1) * dt
+        q = self.accel_noise
         for row, track in enumerate(tracks):
-            m, p, t_last = self.filter(track)
-            gap = 0.0 if now is None else float(now) - t_last
-            if gap > 0:  # stale track: extrapolate to the current time first
-                a_gap = cv_transition(gap)
-                m = a_gap @ m
-                p = a_gap @ p @ a_gap.T + white_acceleration_noise(gap, self.accel_noise)
-            for i in range(horizon):
-                m = a @ m
-                p = a @ p @ a.T + q
-                mean[row, i] = m[:2]
-                cov[row, i] = 0.5 * (p[:2, :2] + p[:2, :2].T)
+            p, v, (a, b, c), t_last = self._filter_axis(track)
+            gap = 0.0 if now is None else max(0.0, float(now) - t_last)  # a stale track is extrapolated first
+            t = steps + gap
+            mean[row] = p[None, :] + t[:, None] * v[None, :]
+            var = a + 2 * t * b + t * t * c + q * t**3 / 3
+            cov[row, :, 0, 0] = var
+            cov[row, :, 1, 1] = var
         return Prediction(
             mean=mean,
             cov=cov,
