@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -171,12 +172,14 @@ class Planner:
         attempts: list[dict[str, Any]] = []
         status = PlanStatus.SOLVED
         out: SolveOutput | None = None
-        guesses: list[tuple[str, Guess]] = []
-        if self._prev is not None:
-            guesses.append(("warm", shifted_guess(self._prev, data, cfg)))
-        guesses.append(("reset", cold_guess(data, cfg)))
+        starts: list[tuple[str, Callable[[], Guess]]] = []
+        prev = self._prev
+        if prev is not None:
+            starts.append(("warm", lambda: shifted_guess(prev, data, cfg)))
+        starts.append(("reset", lambda: cold_guess(data, cfg)))  # built only if the warm start fails
         solve_ms = 0.0
-        for label, guess in guesses:
+        for label, make_guess in starts:
+            guess = make_guess()
             try:
                 res = self.solver.solve(data, guess)
             except Exception as exc:  # a solver must never crash the loop
