@@ -7,7 +7,7 @@
 ``dwa``            the classical Dynamic Window Approach (``riskmpc.planning.dwa``), no prediction
 =================  ===================================================================================
 
-An MPC name takes an optional solver suffix, ``:ipopt`` (default) or ``:sampling`` (MPPI):
+An MPC name takes an optional solver suffix, ``:ipopt`` (default), ``:fatrop`` or ``:sampling`` (MPPI):
 ``mpc-cv:sampling``. The canonical name drops the default suffix (``mpc-cv:ipopt`` -> ``mpc-cv``). Every
 planner shares the scenario's robot model, limits and horizon (``PlannerConfig``): only the predictor and
 the solver type differ.
@@ -28,7 +28,7 @@ PLANNERS: dict[str, str] = {
     "mpc-neural": "neural",
     "dwa": "none",
 }
-SOLVERS = ("ipopt", "sampling")
+SOLVERS = ("ipopt", "fatrop", "sampling")
 
 
 @dataclass(frozen=True)
