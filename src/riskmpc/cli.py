@@ -5,6 +5,8 @@
     riskmpc scenarios
     riskmpc train ...            (see riskmpc.prediction.commands)
     riskmpc predict-eval ...
+    riskmpc bench ...            (see riskmpc.bench.commands)
+    riskmpc bench-speed ...      (see riskmpc.bench.speed)
 """
 
 from __future__ import annotations
@@ -85,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", help="a built-in scenario name (see `riskmpc scenarios`) or a .toml/.yaml file")
     run.add_argument("--out", help="output folder (default runs/<scenario>)")
     run.add_argument("--seed", type=int, help="override the scenario's seed")
-    run.add_argument("--solver", choices=["ipopt", "sampling"])
+    run.add_argument("--solver", choices=["ipopt", "fatrop", "sampling"])
     run.add_argument("--predictor", choices=["cv", "none", "neural"])
     run.add_argument("--model", help="checkpoint for --predictor neural (default: the shipped planner model)")
     run.add_argument("--no-animation", action="store_true", help="skip the animation")
@@ -96,13 +98,14 @@ def build_parser() -> argparse.ArgumentParser:
     sc = sub.add_parser("scenarios", help="list the built-in scenarios")
     sc.set_defaults(func=_cmd_scenarios)
 
-    try:
-        from riskmpc.prediction import commands as pred_cmds
-    except ImportError:  # pragma: no cover - the neural extra is part of the package
-        pred_cmds = None
-    if pred_cmds is not None:
-        pred_cmds.add_train_parser(sub)
-        pred_cmds.add_predict_eval_parser(sub)
+    from riskmpc.bench.commands import add_bench_parser
+    from riskmpc.bench.speed import add_bench_speed_parser
+    from riskmpc.prediction.commands import add_predict_eval_parser, add_train_parser
+
+    add_train_parser(sub)
+    add_predict_eval_parser(sub)
+    add_bench_parser(sub)
+    add_bench_speed_parser(sub)
     return parser
 
 

@@ -1,0 +1,294 @@
+"""``NeuralPredictor``: the learned predictor of eq. (10)-(14) behind the ``Predictor`` protocol.
+
+For each call all obstacles go through the network in one batched forward pass:
+
+1. History and neighbours. Each track is resampled to the model's time step dt_m by linear interpolation on the grid
+   t_last - (h-1) dt_m, ..., t_last (tracks may have arbitrary time stamps). A track spanning less than
+   (h-1) dt_m cannot fill the history and falls back to constant velocity. For a social model the
+   other tracks observed at t_last (within dt_m) are the candidate neighbours, each given by its
+   positions at t_last - dt_m and t_last (interpolated; the earlier one equals the later one when the
+   neighbour's track starts after t_last - dt_m, as in training); the K nearest enter the network.
+2. Network. Mean offsets mu_k and covariances Sigma_k at tau_k = k dt_m after the last stamp
+   (k = 1 .. N_p); each Sigma_k is multiplied by the calibration scale s_k of the checkpoint.
+3. Time mapping. The requested times are tau_i = (now - t_last) + i dt, i = 1 .. horizon, so the horizon
+   and dt may differ from the model's:
+   * 0 <= tau <= N_p dt_m: linear interpolation of mean and covariance between grid points, with the
+     anchor mu_0 = last position and Sigma_0 = min_std^2 I at tau = 0 (a convex combination of positive
+     definite matrices stays positive definite);
+   * tau > N_p dt_m: the mean continues with the model's last predicted velocity
+     (mu_N - mu_{N-1}) / dt_m, the covariance grows as Sigma_N (tau / (N_p dt_m))^2 (the growth of a
+     velocity uncertainty);
+   * tau < 0 (``now`` before the last stamp): clamped to 0.
+4. Fallback. A track too short for the history, or a row whose output is not finite, is predicted by the
+   constant-velocity predictor of (8)-(9) and reported as ``sources[j] = "cv-fallback"``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from riskmpc.prediction.base import Predictor
+from riskmpc.prediction.neural.checkpoint import load_checkpoint
+from riskmpc.prediction.neural.models import AnyModel, EnsembleModel, TrajectoryModel
+from riskmpc.types import FloatArray, Prediction, Track
+
+__all__ = ["FALLBACK_SOURCE", "PROTOCOLS", "NeuralPredictor", "shipped_model_path"]
+
+FALLBACK_SOURCE = "cv-fallback"
+PROTOCOLS: tuple[str, ...] = ("planner", "benchmark")
+_SPAN_TOL = 1e-6  # s
+
+
+def shipped_model_path(protocol: str) -> Path:
+    """Path of the checkpoint shipped for ``protocol`` ("planner": 0.15 s, N_p = 12; "benchmark": 0.4 s, 8 -> 12)."""
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
+    return Path(str(resources.files("riskmpc.models") / f"{protocol}.pt"))
+
+
+def _default_fallback() -> Predictor:
+    from riskmpc.prediction.cv import ConstantVelocityPredictor
+
+    return ConstantVelocityPredictor(accel_noise=0.5, position_noise=0.05, initial_speed_std=1.0)
+
+
+def _check_args(horizon: int, dt: float) -> None:
+    if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
+        raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
+    if isinstance(dt, bool) or not isinstance(dt, int | float | np.number) or not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
+
+
+class NeuralPredictor:
+    """Gaussian obstacle prediction by a trained ``TrajectoryModel`` or ``EnsembleModel``; see the module
+    docstring.
+
+    model, metadata: as returned by ``load_checkpoint`` (metadata needs "dt" and may hold
+    "calibration": {"scales": [N_p floats]}); fallback: the predictor for rows the network cannot
+    serve (default: ``ConstantVelocityPredictor(accel_noise=0.5, position_noise=0.05,
+    initial_speed_std=1.0)``); min_std: std (m) of the covariance anchor at tau = 0."""
+
+    name = "neural"
+
+    def __init__(
+        self,
+        model: AnyModel,
+        metadata: dict[str, Any],
+        *,
+        fallback: Predictor | None = None,
+        min_std: float = 0.05,
+        calibrated: bool = True,
+    ) -> None:
+        if not isinstance(model, TrajectoryModel | EnsembleModel):
+            raise ValueError(f"model must be a TrajectoryModel or EnsembleModel, got {type(model).__name__}")
+        dt = metadata.get("dt")
+        if not (isinstance(dt, int | float) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"metadata['dt'] must be a positive number of seconds, got {dt!r}")
+        if not (math.isfinite(min_std) and min_std > 0):
+            raise ValueError(f"min_std must be positive and finite, got {min_std!r}")
+        self.model = model.eval()
+        self.metadata = metadata
+        self.model_dt = float(dt)
+        self.obs_length = model.obs_length
+        self.pred_length = model.pred_length
+        scales = None
+        cal = metadata.get("calibration")
+        if calibrated and isinstance(cal, dict) and cal.get("scales") is not None:
+            scales = np.asarray(cal["scales"], dtype=float)
+            if scales.shape != (self.pred_length,) or np.any(~np.isfinite(scales)) or np.any(scales <= 0):
+                raise ValueError(
+                    f"metadata calibration scales must be {self.pred_length} positive numbers, got {cal['scales']!r}"
+                )
+        self.scales = np.ones(self.pred_length) if scales is None else scales
+        self.fallback = fallback if fallback is not None else _default_fallback()
+        self.min_std = float(min_std)
+        self.source = model.arch
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, **kwargs: Any) -> NeuralPredictor:
+        """Load a checkpoint written by ``save_checkpoint`` (ValueError if the file is not one)."""
+        model, meta = load_checkpoint(path)
+        return cls(model, meta, **kwargs)
+
+    @classmethod
+    def shipped(cls, protocol: str = "planner", **kwargs: Any) -> NeuralPredictor:
+        """The model shipped with the package for ``protocol`` ("planner" or "benchmark")."""
+        return cls.from_checkpoint(shipped_model_path(protocol), **kwargs)
+
+    # ------------------------------------------------------------------ prediction
+    def histories(self, tracks: Sequence[Track]) -> tuple[FloatArray, np.ndarray]:
+        """Histories (J, h, 2) resampled to the model's dt and ending at each track's last stamp, and a
+        boolean mask (J,) of the tracks long enough to fill one (other rows are NaN)."""
+        h, dtm = self.obs_length, self.model_dt
+        span = (h - 1) * dtm
+        out = np.full((len(tracks), h, 2), np.nan)
+        ok = np.zeros(len(tracks), dtype=bool)
+        offsets = dtm * np.arange(-(h - 1), 1)
+        for j, tr in enumerate(tracks):
+            t = tr.times
+            if t[-1] - t[0] < span - _SPAN_TOL * max(1.0, span):
+                continue
+            grid = np.clip(t[-1] + offsets, t[0], t[-1])
+            out[j, :, 0] = np.interp(grid, t, tr.positions[:, 0])
+            out[j, :, 1] = np.interp(grid, t, tr.positions[:, 1])
+            ok[j] = True
+        return out, ok
+
+    def neighbour_inputs(self, tracks: Sequence[Track], rows: np.ndarray) -> tuple[FloatArray, np.ndarray]:
+        """Neighbours (len(rows), K, 2, 2) = positions [t - dt_m, t] of the K nearest other tracks at each
+        row's last stamp t, and their (len(rows), K) mask (see the module docstring)."""
+        from riskmpc.data.ethucy import nearest_neighbours
+
+        k = self.model.neighbours
+        out = np.zeros((rows.size, k, 2, 2))
+        mask = np.zeros((rows.size, k), dtype=bool)
+        if k == 0 or rows.size == 0 or len(tracks) < 2:
+            return out, mask
+        dtm = self.model_dt
+        firsts = np.array([t.times[0] for t in tracks])
+        lasts = np.array([t.times[-1] for t in tracks])
+        t_rows = lasts[rows]
+        uniq, inverse = np.unique(np.round(t_rows, 9), return_inverse=True)
+        for u, t in enumerate(uniq):
+            sel = np.flatnonzero(inverse == u)
+            avail = np.flatnonzero((firsts <= t + dtm) & (lasts >= t - dtm))
+            cur = np.empty((avail.size, 2))
+            prev = np.empty((avail.size, 2))
+            for a, i in enumerate(avail):
+                tr = tracks[i]
+                cur[a] = [np.interp(t, tr.times, tr.positions[:, 0]), np.interp(t, tr.times, tr.positions[:, 1])]
+                if t - dtm < tr.times[0] - _SPAN_TOL:
+                    prev[a] = cur[a]
+                else:
+                    prev[a] = [np.interp(t - dtm, tr.times, tr.positions[:, 0]),
+                               np.interp(t - dtm, tr.times, tr.positions[:, 1])]
+            pos_in_avail = {int(i): a for a, i in enumerate(avail)}
+            exclude = np.array([pos_in_avail.get(int(rows[r]), -1) for r in sel])
+            centres = np.array([tracks[int(rows[r])].positions[-1] for r in sel])
+            out[sel], mask[sel] = nearest_neighbours(centres, cur, prev, k, exclude)
+        return out, mask
+
+    def _network(
+        self, hist: FloatArray, neighbours: FloatArray, mask: np.ndarray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Calibrated offsets (B, N_p, 2) from the last position and covariances (B, N_p, 2, 2)."""
+        origin = hist[:, -1:, :]
+        rel = hist - origin
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)  # a tiny forward pass: one thread avoids spinning against the solver
+        try:
+            with torch.inference_mode():
+                mean, cov = self.model.predict(
+                    torch.as_tensor(rel, dtype=torch.float32),
+                    torch.as_tensor(neighbours - origin[:, :, None, :], dtype=torch.float32),
+                    torch.as_tensor(mask),
+                )
+        finally:
+            torch.set_num_threads(threads)
+        mean_np = mean.double().numpy()
+        cov_np = cov.double().numpy()
+        cov_np = 0.5 * (cov_np + np.swapaxes(cov_np, -1, -2)) * self.scales[None, :, None, None]
+        return mean_np, cov_np
+
+    def _map_times(
+        self, offsets: FloatArray, cov: FloatArray, tau: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Mean offsets and covariances at the times tau (B, H) after each last stamp (step 3 above)."""
+        b, n = offsets.shape[:2]
+        dtm = self.model_dt
+        mean_ext = np.concatenate([np.zeros((b, 1, 2)), offsets], axis=1)  # (B, N+1, 2), grid k dt_m
+        cov_ext = np.concatenate([np.broadcast_to(np.eye(2) * self.min_std**2, (b, 1, 2, 2)), cov], axis=1)
+        tau = np.maximum(tau, 0.0)
+        t_end = n * dtm
+        inside = tau <= t_end + 1e-12
+        x = np.clip(tau / dtm, 0.0, float(n))
+        k = np.minimum(np.floor(x).astype(int), n - 1)
+        w = (x - k)[..., None]
+        rows = np.arange(b)[:, None]
+        m_in = (1.0 - w) * mean_ext[rows, k] + w * mean_ext[rows, k + 1]
+        c_in = (1.0 - w[..., None]) * cov_ext[rows, k] + w[..., None] * cov_ext[rows, k + 1]
+        if np.all(inside):
+            return m_in, c_in
+        vel = (mean_ext[:, n] - mean_ext[:, n - 1]) / dtm  # (B, 2), m/s
+        extra = np.maximum(tau - t_end, 0.0)[..., None]
+        m_out = mean_ext[:, n][:, None, :] + extra * vel[:, None, :]
+        growth = (np.maximum(tau, t_end) / t_end) ** 2
+        c_out = cov_ext[:, n][:, None] * growth[..., None, None]
+        mean = np.where(inside[..., None], m_in, m_out)
+        covs = np.where(inside[..., None, None], c_in, c_out)
+        return mean, covs
+
+    def predict(self, tracks: Sequence[Track], horizon: int, dt: float, now: float | None = None) -> Prediction:
+        """Gaussian prediction of every track at now + i dt, i = 1 .. horizon (see the module docstring)."""
+        return self.predict_rows(tracks, None, horizon, dt, now)
+
+    def predict_rows(
+        self,
+        tracks: Sequence[Track],
+        rows: Sequence[int] | np.ndarray | None,
+        horizon: int,
+        dt: float,
+        now: float | None = None,
+    ) -> Prediction:
+        """Like ``predict``, for the tracks ``tracks[rows]`` only, with all ``tracks`` as social context
+        (the evaluation gives every pedestrian in view but scores only those with a full window)."""
+        _check_args(horizon, dt)
+        horizon = int(horizon)
+        tracks = list(tracks)
+        if now is not None and not math.isfinite(float(now)):
+            raise ValueError(f"now must be a finite time in s, got {now!r}")
+        if rows is None:
+            targets = np.arange(len(tracks))
+        else:
+            targets = np.asarray(rows, dtype=np.int64).reshape(-1)
+            if targets.size and (targets.min() < 0 or targets.max() >= len(tracks)):
+                raise ValueError(f"rows must index the {len(tracks)} tracks, got {targets.tolist()}")
+        j = targets.size
+        if j == 0:
+            return Prediction.empty(horizon, float(dt))
+        chosen = [tracks[int(i)] for i in targets]
+        mean = np.zeros((j, horizon, 2))
+        cov = np.zeros((j, horizon, 2, 2))
+        sources = [self.source] * j
+        hist, ok = self.histories(chosen)
+        use = np.flatnonzero(ok)
+        if use.size:
+            nb, nb_mask = self.neighbour_inputs(tracks, targets[use])
+            offsets, covs = self._network(hist[use], nb, nb_mask)
+            finite = np.all(np.isfinite(offsets), axis=(1, 2)) & np.all(np.isfinite(covs), axis=(1, 2, 3))
+            # positive definiteness of every step (the Cholesky form guarantees it up to round-off)
+            det = covs[..., 0, 0] * covs[..., 1, 1] - covs[..., 0, 1] * covs[..., 1, 0]
+            finite &= np.all((covs[..., 0, 0] > 0) & (det > 0), axis=1)
+            ok[use[~finite]] = False
+            good = use[finite]
+            if good.size:
+                t_last = np.array([chosen[g].times[-1] for g in good])
+                start = np.zeros_like(t_last) if now is None else float(now) - t_last
+                tau = start[:, None] + dt * np.arange(1, horizon + 1)[None, :]
+                m, c = self._map_times(offsets[finite], covs[finite], tau)
+                last = np.array([chosen[g].positions[-1] for g in good])
+                mean[good] = last[:, None, :] + m
+                cov[good] = c
+        fb = np.flatnonzero(~ok)
+        if fb.size:
+            fp = self.fallback.predict([chosen[i] for i in fb], horizon, float(dt), now=now)
+            mean[fb] = fp.mean
+            cov[fb] = fp.cov
+            for i in fb:
+                sources[i] = FALLBACK_SOURCE
+        return Prediction(
+            mean=mean,
+            cov=cov,
+            ids=tuple(t.id for t in chosen),
+            radii=np.array([t.radius for t in chosen], dtype=float),
+            dt=float(dt),
+            sources=tuple(sources),
+        )

@@ -1,0 +1,378 @@
+"""Neural predictor: models, losses, calibration, training, checkpoints and the NeuralPredictor."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.stats import chi2, multivariate_normal
+
+from riskmpc.data.ethucy import Recording, Segment, make_samples
+from riskmpc.prediction.base import Predictor
+from riskmpc.prediction.neural.calibration import (
+    apply_scales,
+    chi2_2dof_quantile,
+    coverage,
+    fit_covariance_scales,
+    gaussian_nll_np,
+    mahalanobis_sq,
+)
+from riskmpc.prediction.neural.checkpoint import load_checkpoint, save_checkpoint
+from riskmpc.prediction.neural.losses import displacement_nll, gaussian_nll, get_loss, mse_loss
+from riskmpc.prediction.neural.models import (
+    ARCHITECTURES,
+    EnsembleModel,
+    TrajectoryModel,
+    build_model,
+    history_features,
+)
+from riskmpc.prediction.neural.predictor import FALLBACK_SOURCE, NeuralPredictor, shipped_model_path
+from riskmpc.prediction.neural.train import TrainConfig, predict_windows, split_by_recording, train_model
+from riskmpc.types import Track
+
+
+# ----------------------------------------------------------------------------- models
+@pytest.mark.parametrize("arch", ARCHITECTURES)
+@pytest.mark.parametrize("neighbours", [0, 4])
+def test_shapes_and_positive_definite(arch: str, neighbours: int) -> None:
+    torch.manual_seed(0)
+    model = TrajectoryModel(arch, 6, 5, hidden=16, displacement_scale=0.3, neighbours=neighbours)
+    x = torch.cumsum(torch.randn(7, 6, 2) * 3.0, dim=1)
+    nb = torch.randn(7, 4, 2, 2) * 5
+    mask = torch.rand(7, 4) > 0.3
+    mean, chol = model(x, nb, mask)
+    assert mean.shape == (7, 5, 2) and chol.shape == (7, 5, 2, 2)
+    assert torch.all(chol[..., 0, 1] == 0) and torch.all(chol[..., 0, 0] > 0) and torch.all(chol[..., 1, 1] > 0)
+    m, cov = model.predict(x, nb, mask)
+    assert m.shape == (7, 5, 2)
+    assert torch.all(torch.linalg.eigvalsh(cov.double()) > 0)
+    assert torch.allclose(cov, cov.transpose(-1, -2))
+    # translation invariance: offsets do not depend on where the track is
+    mean2, _ = model(x + 100.0, nb + 100.0, mask)
+    assert torch.allclose(mean, mean2, atol=1e-3)
+    rebuilt = build_model(model.config())
+    rebuilt.load_state_dict(model.state_dict())
+    assert torch.equal(rebuilt(x, nb, mask)[0], mean)
+
+
+def test_ensemble_is_the_mixture_of_its_members(tmp_path: Path) -> None:
+    torch.manual_seed(2)
+    members = [TrajectoryModel("mlp", 5, 3, hidden=8, neighbours=2).eval() for _ in range(3)]
+    ens = EnsembleModel(members)
+    x = torch.cumsum(torch.randn(4, 5, 2), dim=1)
+    mean, cov = ens.predict(x)
+    outs = [m.predict(x) for m in members]
+    mus = torch.stack([o[0] for o in outs])
+    torch.testing.assert_close(mean, mus.mean(0))
+    spread = ((mus - mean)[..., :, None] * (mus - mean)[..., None, :]).mean(0)
+    torch.testing.assert_close(cov, torch.stack([o[1] for o in outs]).mean(0) + spread)
+    assert torch.all(torch.linalg.eigvalsh(cov.double()) > 0)
+    path = save_checkpoint(tmp_path / "ens.pt", ens, {"dt": 0.4})
+    loaded, meta = load_checkpoint(path)
+    assert isinstance(loaded, EnsembleModel) and len(meta["model"]["members"]) == 3
+    torch.testing.assert_close(loaded.predict(x)[0], mean)
+    with pytest.raises(ValueError, match="must share"):
+        EnsembleModel([members[0], TrajectoryModel("gru", 5, 3, hidden=8, neighbours=2)])
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10_000), st.floats(0.01, 100.0))
+def test_covariance_positive_definite_for_any_input(seed: int, spread: float) -> None:
+    gen = torch.Generator().manual_seed(seed)
+    model = TrajectoryModel("gru", 4, 3, hidden=8)
+    x = torch.randn(3, 4, 2, generator=gen) * spread
+    _, cov = model.predict(x)
+    det = cov[..., 0, 0] * cov[..., 1, 1] - cov[..., 0, 1] * cov[..., 1, 0]
+    assert torch.all(cov[..., 0, 0] > 0) and torch.all(det > 0)
+
+
+def test_features_are_backward_differences() -> None:
+    p = torch.tensor([[[0.0, 0.0], [1.0, 0.0], [3.0, 1.0], [6.0, 1.0]]])
+    f = history_features(p, 2.0)
+    assert f.shape == (1, 3, 4)
+    torch.testing.assert_close(f[0, :, :2], torch.tensor([[1.0, 0.0], [2.0, 1.0], [3.0, 0.0]]) / 2)
+    torch.testing.assert_close(f[0, :, 2:], torch.tensor([[-5.0, -1.0], [-3.0, 0.0], [0.0, 0.0]]) / 2)
+
+
+def test_untrained_model_starts_at_constant_velocity() -> None:
+    model = TrajectoryModel("gru", 5, 4, hidden=8)
+    with torch.no_grad():
+        model.head[-1].weight.zero_()
+    x = torch.tensor([[[0.0, 0.0], [0.5, 0.1], [1.0, 0.2], [1.5, 0.3], [2.0, 0.4]]])
+    mean, _ = model.predict(x)
+    expected = torch.tensor([[2.0 + 0.5 * i, 0.4 + 0.1 * i] for i in range(1, 5)])
+    torch.testing.assert_close(mean[0], expected)
+
+
+def test_model_rejects_bad_arguments() -> None:
+    with pytest.raises(ValueError, match="arch must be one of"):
+        TrajectoryModel("transformer", 8, 12)
+    with pytest.raises(ValueError, match="obs_length must be an integer >= 2"):
+        TrajectoryModel("gru", 1, 12)
+    with pytest.raises(ValueError, match=r"positions must have shape \(B, 8, 2\)"):
+        TrajectoryModel("gru", 8, 12)(torch.zeros(2, 7, 2))
+    with pytest.raises(ValueError, match="unknown model config keys"):
+        build_model({"arch": "gru", "obs_length": 8, "pred_length": 12, "colour": 1})
+
+
+# ----------------------------------------------------------------------------- losses
+def test_losses_against_closed_forms() -> None:
+    mean = torch.tensor([[[0.0, 0.0], [1.0, 1.0]]])
+    target = torch.tensor([[[1.0, 0.0], [1.0, 3.0]]])
+    chol = torch.tensor([[[[2.0, 0.0], [0.5, 1.0]], [[1.0, 0.0], [0.0, 0.5]]]])
+    # eq. (13): (1/M) sum_i ||p - p_hat||^2 = 1 + 4
+    assert float(mse_loss(mean, chol, target)) == pytest.approx(5.0)
+    cov = (chol @ chol.transpose(-1, -2))[0].numpy()
+    ref = -np.mean([multivariate_normal(mean[0, i].numpy(), cov[i]).logpdf(target[0, i].numpy()) for i in range(2)])
+    assert float(gaussian_nll(mean, chol, target)) == pytest.approx(ref, rel=1e-5)
+    assert float(displacement_nll(mean, chol, target)) == pytest.approx(1.5 + ref, rel=1e-5)
+    assert get_loss("nll") is gaussian_nll
+    with pytest.raises(ValueError, match="loss must be one of"):
+        get_loss("l1")
+
+
+# ----------------------------------------------------------------------------- calibration
+def test_chi2_quantiles() -> None:
+    for level in (0.5, 0.68, 0.95, 0.99):
+        assert chi2_2dof_quantile(level) == pytest.approx(chi2.ppf(level, 2), rel=1e-12)
+    with pytest.raises(ValueError, match="coverage level"):
+        chi2_2dof_quantile(1.0)
+
+
+def test_calibration_moves_coverage_to_target() -> None:
+    rng = np.random.default_rng(0)
+    n, steps = 4000, 3
+    true_cov = np.array([[[1.0, 0.3], [0.3, 0.5]]]) * np.array([1.0, 4.0, 9.0])[:, None, None]
+    chol = np.linalg.cholesky(true_cov)
+    def draw(m: int) -> np.ndarray:
+        return np.einsum("sij,msj->msi", chol, rng.standard_normal((m, steps, 2)))
+    target = draw(n)
+    mean = np.zeros_like(target)
+    model_cov = np.broadcast_to(true_cov * np.array([0.3, 1.0, 2.5])[:, None, None], (n, steps, 2, 2))
+    before = coverage(mean, model_cov, target, 0.95)
+    assert before[0] < 0.7 and before[2] > 0.99
+    scales = fit_covariance_scales(mean, model_cov, target, 0.95)
+    np.testing.assert_allclose(scales, [1 / 0.3, 1.0, 1 / 2.5], rtol=0.1)
+    fresh = draw(n)
+    after = coverage(np.zeros_like(fresh), apply_scales(model_cov, scales), fresh, 0.95)
+    assert np.all(np.abs(after - 0.95) < 0.015)
+    assert np.all(np.abs(after - 0.95) < np.abs(before - 0.95))
+    # Mahalanobis distance and NLL closed forms
+    d2 = mahalanobis_sq(mean[:1], model_cov[:1], target[:1])
+    inv = np.linalg.inv(model_cov[0])
+    np.testing.assert_allclose(d2[0], np.einsum("si,sij,sj->s", target[0], inv, target[0]))
+    nll = gaussian_nll_np(mean[:1], model_cov[:1], target[:1])[0]
+    ref = [-multivariate_normal(np.zeros(2), model_cov[0, s]).logpdf(target[0, s]) for s in range(steps)]
+    np.testing.assert_allclose(nll, ref)
+
+
+# ----------------------------------------------------------------------------- training
+def _curvy_recordings(n_rec: int, seed: int, dt: float = 0.4) -> list[Recording]:
+    """Pedestrians turning at a constant rate: more predictable than constant velocity."""
+    rng = np.random.default_rng(seed)
+    recs = []
+    for r in range(n_rec):
+        segs = []
+        for a in range(12):
+            t = dt * np.arange(40)
+            speed, omega, phi = rng.uniform(0.8, 1.4), rng.choice([-0.35, 0.35]), rng.uniform(0, 2 * np.pi)
+            ang = phi + omega * t
+            vel = speed * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+            pos = rng.uniform(0, 10, 2) + np.cumsum(vel * dt, axis=0) + rng.normal(0, 0.01, (40, 2))
+            segs.append(Segment(a, t, pos))
+        recs.append(Recording(f"curvy{r}", dt, tuple(segs)))
+    return recs
+
+
+def _tiny_config(**kw: object) -> TrainConfig:
+    base = {"arch": "gru", "dt": 0.4, "obs_length": 6, "pred_length": 4, "hidden": 16, "epochs": 4,
+            "batch_size": 64, "learning_rate": 3e-3, "neighbours": 2, "val_fraction": 0.25,
+            "ensemble": 1, "augment": "rotate"}
+    base.update(kw)
+    return TrainConfig(**base)  # type: ignore[arg-type]
+
+
+def test_split_is_by_recording() -> None:
+    recs = _curvy_recordings(4, 1)
+    train, val = split_by_recording(recs, 0.25, 10, seed=0)
+    assert len(val) == 1 and len(train) == 3
+    assert not {r.name for r in train} & {r.name for r in val}
+
+
+def test_short_training_lowers_validation_loss_and_is_deterministic() -> None:
+    recs = _curvy_recordings(4, 2)
+    a = train_model(recs, _tiny_config(seed=3), progress=False)
+    tr = a.metadata["training"]
+    assert tr["best_val_loss"] < tr["initial_val_loss"] - 0.1
+    assert tr["validation"] and not set(tr["validation"]) & set(tr["data"])
+    b = train_model(recs, _tiny_config(seed=3), progress=False)
+    for key, value in a.model.state_dict().items():
+        assert torch.equal(value, b.model.state_dict()[key]), key
+    assert a.history == b.history
+    scales = a.metadata["calibration"]["scales"]
+    assert len(scales) == 4 and all(s > 0 for s in scales)
+    assert a.metadata["calibration"]["coverage_after"] == pytest.approx(0.95, abs=0.03)
+
+
+def test_training_errors() -> None:
+    with pytest.raises(ValueError, match="needs at least one recording"):
+        train_model([], _tiny_config())
+    with pytest.raises(ValueError, match="split by recording"):
+        train_model(_curvy_recordings(1, 0), _tiny_config(), progress=False)
+    with pytest.raises(ValueError, match="TrainConfig.augment"):
+        _tiny_config(augment="mirror")
+
+
+# ----------------------------------------------------------------------------- checkpoints
+def _small_model() -> tuple[TrajectoryModel, dict]:
+    torch.manual_seed(1)
+    model = TrajectoryModel("lstm", 5, 4, hidden=8, displacement_scale=0.25, neighbours=3)
+    meta = {"dt": 0.4, "calibration": {"scales": [1.0, 1.5, 2.0, 2.5]}, "training": {"data": ["x"]}}
+    return model, meta
+
+
+def test_checkpoint_round_trip(tmp_path: Path) -> None:
+    model, meta = _small_model()
+    path = save_checkpoint(tmp_path / "sub" / "m.pt", model, meta)
+    blob = torch.load(path, weights_only=True)
+    assert blob["metadata"]["model"]["arch"] == "lstm" and "torch" in blob["metadata"]["versions"]
+    loaded, meta2 = load_checkpoint(path)
+    x = torch.randn(3, 5, 2)
+    nb = torch.randn(3, 3, 2, 2)
+    torch.testing.assert_close(loaded(x, nb)[0], model.eval()(x, nb)[0])
+    assert meta2["dt"] == 0.4 and meta2["calibration"]["scales"] == [1.0, 1.5, 2.0, 2.5]
+    assert meta2["obs_length"] == 5 and meta2["pred_length"] == 4
+
+
+def test_invalid_checkpoints_name_the_file(tmp_path: Path) -> None:
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"this is not a checkpoint")
+    with pytest.raises(ValueError, match=r"junk\.pt is not a valid riskmpc model checkpoint"):
+        load_checkpoint(junk)
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(3)}, other)
+    with pytest.raises(ValueError, match=r"other\.pt is not a valid riskmpc model checkpoint: expected a dict"):
+        load_checkpoint(other)
+    model, meta = _small_model()
+    path = save_checkpoint(tmp_path / "m.pt", model, meta)
+    blob = torch.load(path, weights_only=True)
+    blob["state_dict"].pop("head.0.weight")
+    torch.save(blob, tmp_path / "broken.pt")
+    with pytest.raises(ValueError, match=r"broken\.pt .*weights do not match"):
+        load_checkpoint(tmp_path / "broken.pt")
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(path.read_bytes()[:200])
+    with pytest.raises(ValueError, match=r"truncated\.pt"):
+        load_checkpoint(truncated)
+    with pytest.raises(FileNotFoundError, match="missing.pt"):
+        load_checkpoint(tmp_path / "missing.pt")
+    with pytest.raises(ValueError, match="plain data"):
+        save_checkpoint(tmp_path / "bad.pt", model, {"dt": 0.4, "obj": object()})
+
+
+# ----------------------------------------------------------------------------- predictor
+def _predictor() -> NeuralPredictor:
+    model, meta = _small_model()
+    return NeuralPredictor(model.eval(), meta)
+
+
+def _track(i: int, n: int, dt: float = 0.1, v: tuple[float, float] = (1.0, 0.0), t0: float = 0.0) -> Track:
+    t = t0 + dt * np.arange(n)
+    return Track(id=i, times=t, positions=np.stack([v[0] * t, v[1] * t + i], axis=1))
+
+
+def test_predictor_mixed_track_lengths_and_fallback() -> None:
+    pred = _predictor()
+    assert isinstance(pred, Predictor)
+    tracks = [_track(0, 30), _track(1, 1), _track(2, 3), _track(3, 17, dt=0.25), _track(4, 2, dt=1.0)]
+    out = pred.predict(tracks, horizon=6, dt=0.15)
+    assert out.mean.shape == (5, 6, 2) and out.cov.shape == (5, 6, 2, 2)
+    # history needs (h - 1) * 0.4 s = 1.6 s of track
+    assert out.sources == ("lstm", FALLBACK_SOURCE, FALLBACK_SOURCE, "lstm", FALLBACK_SOURCE)
+    assert out.ids == (0, 1, 2, 3, 4)
+    assert np.all(np.linalg.eigvalsh(out.cov) > 0)
+    np.testing.assert_allclose(out.cov, np.swapaxes(out.cov, -1, -2))
+    assert pred.predict([], 5, 0.1).mean.shape == (0, 5, 2)
+
+
+def test_predictor_non_finite_output_falls_back() -> None:
+    pred = _predictor()
+    with torch.no_grad():
+        pred.model.cov_head[-1].bias.fill_(float("nan"))
+    out = pred.predict([_track(0, 30), _track(1, 25)], 4, 0.4)
+    assert out.sources == (FALLBACK_SOURCE, FALLBACK_SOURCE)
+    assert np.all(np.isfinite(out.mean))
+
+
+def test_predictor_time_mapping() -> None:
+    pred = _predictor()
+    tr = [_track(0, 30), _track(1, 30, v=(0.0, -0.5))]
+    native = pred.predict(tr, 4, 0.4)
+    # the model's own grid: identical; a finer grid interpolates the same curve
+    fine = pred.predict(tr, 8, 0.2)
+    np.testing.assert_allclose(fine.mean[:, 1::2], native.mean, atol=1e-9)
+    np.testing.assert_allclose(fine.cov[:, 1::2], native.cov, atol=1e-12)
+    np.testing.assert_allclose(fine.mean[:, 0], 0.5 * (native.mean[:, 0] + np.stack([t.last_position for t in tr])))
+    # a longer horizon extrapolates with growing covariance
+    long = pred.predict(tr, 8, 0.4)
+    np.testing.assert_allclose(long.mean[:, :4], native.mean)
+    det = np.linalg.det(long.cov)
+    assert np.all(np.diff(det[:, 3:], axis=1) > 0)
+    # now later than the last stamp shifts along the prediction
+    shifted = pred.predict(tr, 3, 0.4, now=float(tr[0].times[-1]) + 0.4)
+    np.testing.assert_allclose(shifted.mean, native.mean[:, 1:4], atol=1e-9)
+    with pytest.raises(ValueError, match="horizon must be a positive integer"):
+        pred.predict(tr, 0, 0.4)
+    with pytest.raises(ValueError, match="dt must be a positive finite number"):
+        pred.predict(tr, 3, math.nan)
+
+
+def test_predictor_neighbours_follow_tracks() -> None:
+    pred = _predictor()
+    tracks = [_track(0, 30), _track(1, 30), _track(2, 1, t0=2.9), _track(3, 1, t0=0.0)]
+    nb, mask = pred.neighbour_inputs(tracks, np.array([0]))  # track 3 ended long ago: not a neighbour
+    assert mask[0].tolist() == [True, True, False]
+    np.testing.assert_allclose(nb[0, 0, 1], tracks[1].last_position)
+    np.testing.assert_allclose(nb[0, 0, 0], tracks[1].last_position - [0.4, 0.0])
+    np.testing.assert_allclose(nb[0, 1, 0], nb[0, 1, 1])  # a one-point track has no displacement
+
+
+def test_predictor_matches_training_windows() -> None:
+    """Tracks of everyone in view give the same means as the training windows (history and neighbours)."""
+    rec = _curvy_recordings(1, 5)[0]
+    model, _ = _small_model()
+    model.eval()
+    s = make_samples(rec, 5, 4, neighbours=3)
+    direct_mean, _ = predict_windows(model, s)
+    i = 40
+    t_last = s.times[i, 4]
+    tracks = []
+    for seg in rec.segments:
+        sel = seg.times <= t_last + 1e-9
+        tracks.append(Track(id=seg.agent_id, times=seg.times[sel][-5:], positions=seg.positions[sel][-5:]))
+    out = NeuralPredictor(model, {"dt": 0.4}).predict(tracks, 4, 0.4)
+    j = [bool(np.allclose(t.positions, s.windows[i, :5])) for t in tracks].index(True)
+    np.testing.assert_allclose(out.mean[j], direct_mean[i], atol=1e-4)
+
+
+# ----------------------------------------------------------------------------- shipped models
+@pytest.mark.parametrize(("protocol", "dt"), [("benchmark", 0.4), ("planner", 0.15)])
+def test_shipped_models_load(protocol: str, dt: float) -> None:
+    path = shipped_model_path(protocol)
+    assert path.is_file() and path.stat().st_size < 2_000_000
+    pred = NeuralPredictor.shipped(protocol)
+    assert pred.model_dt == pytest.approx(dt) and pred.pred_length == 12
+    assert pred.metadata["calibration"]["fitted_on"]
+    tracks = [_track(0, 40, dt=dt), _track(1, 40, dt=dt, v=(0.5, 0.5)), _track(2, 1)]
+    out = pred.predict(tracks, 12, dt)
+    assert out.sources[2] == FALLBACK_SOURCE and out.sources[0] == pred.model.arch
+    assert np.all(np.linalg.eigvalsh(out.cov) > 0)
+    # a walker at 1 m/s is predicted to keep walking roughly the same way
+    assert 0.5 * 12 * dt < out.mean[0, -1, 0] - tracks[0].last_position[0] < 1.5 * 12 * dt
+    with pytest.raises(ValueError, match="protocol must be one of"):
+        NeuralPredictor.shipped("fast")
