@@ -61,8 +61,8 @@ class Segment:
     ``positions`` (n, 2) in m."""
 
     agent_id: int
-    times: FloatArray
-    positions: FloatArray
+    times: np.ndarray  # (n,) float, s
+    positions: np.ndarray  # (n, 2) float, m
 
     def __post_init__(self) -> None:
         times = np.asarray(self.times, dtype=float).reshape(-1)

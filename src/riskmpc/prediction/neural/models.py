@@ -67,6 +67,8 @@ class TrajectoryModel(nn.Module):
     """Gaussian trajectory predictor; see the module docstring. ``forward`` works in normalised units
     (metres / displacement_scale), ``predict`` in metres."""
 
+    displacement_scale: Tensor  # registered buffer, m
+
     def __init__(
         self,
         arch: str,
@@ -250,7 +252,9 @@ class EnsembleModel(nn.Module):
 
     @property
     def displacement_scale(self) -> Tensor:
-        return self.members[0].displacement_scale  # type: ignore[union-attr, return-value]
+        first = self.members[0]
+        assert isinstance(first, TrajectoryModel)
+        return first.displacement_scale
 
     def config(self) -> dict[str, Any]:
         return {"members": [m.config() for m in self.members]}  # type: ignore[operator]

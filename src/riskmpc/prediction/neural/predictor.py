@@ -163,7 +163,7 @@ class NeuralPredictor:
             cur = np.empty((avail.size, 2))
             prev = np.empty((avail.size, 2))
             for a, i in enumerate(avail):
-                tr = tracks[i]
+                tr = tracks[int(i)]
                 cur[a] = [np.interp(t, tr.times, tr.positions[:, 0]), np.interp(t, tr.times, tr.positions[:, 1])]
                 if t - dtm < tr.times[0] - _SPAN_TOL:
                     prev[a] = cur[a]
