@@ -33,6 +33,10 @@ steps = {steps}
 [params]
 movers = [2, 3]
 static = [1, 1]
+# behaviour, not speed: no wall-time budget and no mid-run switch to compiled code, so runs are reproducible
+[scenario.planner.solver]
+max_solve_ms = 60000
+codegen = false
 """
 
 
