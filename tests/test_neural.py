@@ -219,6 +219,21 @@ def test_short_training_lowers_validation_loss_and_is_deterministic() -> None:
     assert a.metadata["calibration"]["coverage_after"] == pytest.approx(0.95, abs=0.03)
 
 
+def test_training_neighbours_are_taken_at_the_last_observed_step() -> None:
+    """Neighbours after the last observed step would leak the future into training."""
+    from riskmpc.prediction.neural.train import _samples
+
+    recs = _curvy_recordings(1, 4)
+    s = _samples(recs, 6, 4, 3, 1, None, np.random.default_rng(0))
+    ref = make_samples(recs, 6, 4, neighbours=3)
+    np.testing.assert_array_equal(s.neighbours, ref.neighbours)
+    t_last = s.times[:, 5]
+    # the nearest neighbour of window 0 at its last observed time is one of the recording's agents there
+    k = int(round(t_last[0] / 0.4))
+    at_k = np.array([seg.positions[k] for seg in recs[0].segments])
+    assert np.min(np.linalg.norm(at_k - s.neighbours[0, 0, 1], axis=1)) < 1e-12
+
+
 def test_training_errors() -> None:
     with pytest.raises(ValueError, match="needs at least one recording"):
         train_model([], _tiny_config())

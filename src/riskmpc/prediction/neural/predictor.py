@@ -1,15 +1,15 @@
 """``NeuralPredictor``: the learned predictor of eq. (10)-(14) behind the ``Predictor`` protocol.
 
-For each call all obstacles go through the network in one batched forward pass:
-
-1. History and neighbours. Each track is resampled to the model's time step dt_m by linear interpolation on the grid
-   t_last - (h-1) dt_m, ..., t_last (tracks may have arbitrary time stamps). A track spanning less than
-   (h-1) dt_m cannot fill the history and falls back to constant velocity. For a social model the
+1. History and neighbours. Each track is resampled to the model's time step dt_m by linear
+   interpolation on the grid t_last - (h-1) dt_m, ..., t_last (tracks may have arbitrary time stamps).
+   A track spanning less than (h-1) dt_m cannot fill the history and falls back to constant velocity.
+   For a social model the
    other tracks observed at t_last (within dt_m) are the candidate neighbours, each given by its
    positions at t_last - dt_m and t_last (interpolated; the earlier one equals the later one when the
    neighbour's track starts after t_last - dt_m, as in training); the K nearest enter the network.
 2. Network. Mean offsets mu_k and covariances Sigma_k at tau_k = k dt_m after the last stamp
-   (k = 1 .. N_p); each Sigma_k is multiplied by the calibration scale s_k of the checkpoint.
+   (k = 1 .. N_p), all obstacles in one batched forward pass (one torch thread); each Sigma_k is
+   multiplied by the calibration scale s_k of the checkpoint.
 3. Time mapping. The requested times are tau_i = (now - t_last) + i dt, i = 1 .. horizon, so the horizon
    and dt may differ from the model's:
    * 0 <= tau <= N_p dt_m: linear interpolation of mean and covariance between grid points, with the
