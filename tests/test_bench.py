@@ -85,6 +85,20 @@ def test_paper_suite_follows_its_parameters():
     assert 20 <= len(dense.scenario.world.moving_obstacles) <= 50
 
 
+def test_paper_suite_movers_stay_pedestrian_speed():
+    """Every mover of the paper suite, noise off, moves at most 1.25 x its 0.4-0.8 m/s base speed (a weave's
+    lateral motion included), i.e. slower than the robot's v_max = 1.25 m/s: no episode is lost by design."""
+    from riskmpc.world.obstacles import sample_trajectories
+
+    suite = load_suite("paper")
+    for seed in range(25):
+        w = make_episode(suite, seed).scenario.world
+        specs = [m.model_dump() | {"noise_std": 0.0} for m in w.moving_obstacles]
+        pos = sample_trajectories(specs, w.size, "none", 0.05, 600, np.random.default_rng(0))
+        speed = np.hypot(*np.diff(pos, axis=0).transpose(2, 0, 1)) / 0.05
+        assert speed.max() <= 1.25 * 0.8 + 0.02, (seed, speed.max(axis=0))
+
+
 def test_crossing_suite_puts_the_robot_across_the_circle():
     ep = make_episode(load_suite("crossing10"), 0)
     w = ep.scenario.world

@@ -180,3 +180,21 @@ def test_every_returned_control_respects_the_limits(sampling_planner, x, y, psi,
     assert abs(r.control.w) <= cfg.w_max + 1e-12
     assert abs(r.control.w - w) / cfg.tau_w <= cfg.angular_accel_max + 1e-9
     assert np.all(np.isfinite(r.states))
+
+
+def test_scan_points_are_the_hits_off_the_tracks():
+    from riskmpc.planning.planner import scan_points, thin_points
+    from riskmpc.types import RangeScan, Track
+
+    angles = np.array([0.0, np.pi / 2, np.pi, -np.pi / 2])
+    scan = RangeScan(angles=angles, ranges=np.array([2.0, 8.0, 1.0, 3.0]), max_range=8.0,
+                     pose=np.array([1.0, 1.0, np.pi / 2]))
+    pts = scan_points(scan)  # beam 1 is a miss (max range); heading pi/2 rotates the beams
+    np.testing.assert_allclose(pts, [[1.0, 3.0], [1.0, 0.0], [4.0, 1.0]], atol=1e-12)
+    track = Track(id=0, times=np.array([0.0]), positions=np.array([[1.0, 0.2]]), radius=0.3)
+    np.testing.assert_allclose(scan_points(scan, [track]), [[1.0, 3.0], [4.0, 1.0]], atol=1e-12)
+    # thinning: nearest surface first, spacing respected, at most max_points
+    xy = np.array([[0.0, 1.0], [0.0, 1.1], [0.0, 2.0], [0.0, 3.0]])
+    sel, rad = thin_points(xy, np.array([0.0, 0.5, 0.0, 0.0]), np.zeros(2), radius=2.5, max_points=2, spacing=0.3)
+    np.testing.assert_allclose(sel, [[0.0, 1.1], [0.0, 2.0]])
+    np.testing.assert_allclose(rad, [0.5, 0.0])

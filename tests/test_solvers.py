@@ -94,3 +94,28 @@ def test_ipopt_builds_once_and_grows_capacity():
     _, big = problem(obstacles=9, seed=0)
     s.solve(big, cold_guess(big, cfg))
     assert s.builds == 2 and s._obstacle_capacity == 16
+
+
+@pytest.mark.parametrize("solver_type", ["ipopt", "fatrop"])
+def test_an_unmeetable_prediction_does_not_relax_the_walls(solver_type):
+    """A moving obstacle whose chance constraint (30) cannot be met (sigma = 1 m beside the robot) forces a
+    positive slack; the static points of a wall on the other side keep their own slack and stay respected
+    exactly (with one shared slack per step the plan drove to 0.08 m of the wall points)."""
+    from riskmpc.planning.problem import ProblemData, safety_violation
+    from riskmpc.planning.solvers import make_solver
+
+    cfg = planner_config({"solver": {"codegen": False, "type": solver_type}})
+    n = cfg.prediction_horizon
+    wall = np.column_stack([np.arange(0.0, 4.01, 0.2), np.full(21, 0.75)])
+    data = ProblemData(
+        x0=np.array([0.0, 0.0, 0.0, 1.0, 0.0]), u_prev=np.array([1.0, 0.0]), goal=np.array([6.0, 0.0]),
+        psi_ref=0.0, obs_mean=np.tile([1.5, -0.7], (1, n, 1)), obs_cov=np.tile(np.eye(2), (1, n, 1, 1)),
+        obs_radius=np.array([0.3]), static_xy=wall, static_radius=np.full(21, 0.05), occupancy=None,
+    )
+    out = make_solver(cfg).solve(data, cold_guess(data, cfg))
+    assert out.success and out.max_slack > 0.5  # the prediction's constraint is relaxed ...
+    p = out.states[1:, :2]
+    d_wall = np.hypot(p[:, None, 0] - wall[None, :, 0], p[:, None, 1] - wall[None, :, 1]).min()
+    assert d_wall >= cfg.robot_radius + 0.05 + cfg.risk.d_margin - 1e-4  # ... the wall's is not
+    split = safety_violation(out.states[None], data, cfg, split=True)[0]
+    assert split[:, 0].max() > 0.5 and split[:, 1].max() < 1e-4

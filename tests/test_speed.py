@@ -158,16 +158,38 @@ def test_smooth_costs_of_fatrop_close_to_exact():
     assert smooth["map"] == pytest.approx(exact["map"], rel=0.25)
 
 
-def test_warm_start_from_the_shifted_solution_converges_faster():
-    from riskmpc.planning.solvers import shifted_guess
+class _ColdPlanner:
+    """A planner that forgets its warm start before every step (the control case of the warm-start test)."""
 
-    cfg, data = problem(planner_config(NO_CODEGEN), obstacles=3, static=2, seed=3)
-    for cls in (IpoptSolver, FatropSolver):
-        solver = cls(cfg)
-        cold = solver.solve(data, cold_guess(data, cfg))
-        warm = solver.solve(data, shifted_guess(cold, data, cfg))
-        assert cold.success and warm.success
-        assert warm.iterations < cold.iterations
+    def __init__(self, inner: Planner) -> None:
+        self.inner = inner
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def plan(self, obs):
+        self.inner._prev = None
+        return self.inner.plan(obs)
+
+
+@pytest.mark.parametrize("solver_type", ["ipopt", "fatrop"])
+def test_warm_start_from_the_shifted_solution_converges_faster(solver_type):
+    """Over the first steps of the paper's closed loop, warm starting each solve from the shifted previous
+    solution (primal and dual) needs fewer iterations in total than starting every solve cold. fatrop gains
+    much more from it than IPOPT (measured: fatrop about half the iterations, IPOPT about 9 % fewer)."""
+    from riskmpc.world.simulator import run_episode
+
+    sc = load_config("paper", {"steps": 15})
+    solver = {"codegen": False, "type": solver_type, "max_solve_ms": 1.0e5}
+    cfg = planner_config(sc.planner.model_dump(mode="python"), solver=solver)
+    sc = sc.model_copy(update={"planner": cfg})
+    iters = {}
+    for label, planner in (("warm", Planner(cfg)), ("cold", _ColdPlanner(Planner(cfg)))):
+        count: list[int] = []
+        run_episode(sc, planner, seed=1, snapshots=False,
+                    callback=lambda k, obs, res, c=count: c.append(res.diagnostics["iterations"]))
+        iters[label] = sum(count[1:])  # the first solve is cold in both
+    assert iters["warm"] < (0.95 if solver_type == "ipopt" else 0.7) * iters["cold"], iters
 
 
 @pytest.mark.parametrize("solver_type", ["ipopt", "fatrop", "sampling"])

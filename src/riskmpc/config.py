@@ -69,7 +69,8 @@ class RiskConfig(_Model):
     influence_distance: PositiveFloat | None = None
     constraint: Literal["chance", "inflated", "none"] = "chance"  # (30), (29), or risk cost only
     chance_epsilon: Annotated[float, Field(gt=0, lt=0.5)] = 0.05  # epsilon of (30)
-    slack_weight: PositiveFloat = 1.0e4  # exact L1 penalty on the safety-constraint slack
+    slack_weight: PositiveFloat = 1.0e4  # exact L1 penalty on the moving-obstacle safety slack
+    static_slack_weight: PositiveFloat = 1.0e5  # exact L1 penalty on the static-point safety slack
     alpha: NonNegFloat = 1.0  # (16) occupancy weight
     beta: NonNegFloat = 0.5  # (16) dynamic-risk weight
     gamma: NonNegFloat = 0.5  # (16) uncertainty weight
@@ -77,6 +78,8 @@ class RiskConfig(_Model):
     sigma_u: PositiveFloat = 0.7  # (18) m
     static_points: Annotated[int, Field(ge=0, le=200)] = 24  # occupied cells treated as static obstacles
     static_point_spacing: PositiveFloat = 0.3  # m, minimum spacing of those points
+    scan_points: bool = True  # also use this step's scan hits (off tracked obstacles) as static points
+    scan_point_radius: NonNegFloat = 0.05  # m, radius given to a scan hit (range noise, beam spacing)
     occupied_threshold: Annotated[float, Field(gt=0.5, lt=1.0)] = 0.65
 
 
@@ -228,7 +231,8 @@ def _parse_text(text: str, source: str) -> dict[str, Any]:
         else:
             data = yaml.safe_load(text)
     except (tomllib.TOMLDecodeError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{source}: not a valid {'TOML' if source.endswith('.toml') else 'YAML'} file: {exc}") from None
+        kind = "TOML" if source.endswith(".toml") else "YAML"
+        raise ConfigError(f"{source}: not a valid {kind} file: {exc}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: a scenario file must hold a table of keys, got {type(data).__name__}")
     return data

@@ -405,6 +405,9 @@ def _paper(spec: SuiteSpec, seed: int, rng: np.random.Generator) -> Episode:
     return Episode(_scenario(spec, seed, world), None, {"movers": len(movers), "static": len(statics)})
 
 
+_WEAVE_LATERAL = 0.75  # peak lateral speed of a sinusoidal weaver, as a fraction of its forward speed
+
+
 def _clip_point(q: np.ndarray, r: float, p: PaperParams) -> tuple[float, float]:
     lx, ly = p.size
     return float(np.clip(q[0], r, lx - r)), float(np.clip(q[1], r, ly - r))
@@ -422,6 +425,9 @@ def _mover(kind: str, cross: np.ndarray, t_c: float, phi: float, speed: float, r
         return base | {"start": st, "waypoints": [b, a], "speed": speed, "max_turn_rate": 1.5, "loop": True}
     if kind == "sinusoid":
         amp, period, phase = rng.uniform(0.5, 1.5), rng.uniform(4.0, 8.0), rng.uniform(0.0, 2 * math.pi)
+        # the weave's peak lateral speed 2 pi A / T at most 0.75 of the forward speed: the peak speed stays
+        # within 1.25 x ``speed`` (pedestrian-like, slower than the robot), as the suite promises
+        period = max(period, 2 * math.pi * amp / (_WEAVE_LATERAL * speed))
         st = _clip_point(cross - speed * t_c * u, radius, p)
         return base | {"start": st, "velocity": (float(speed * u[0]), float(speed * u[1])), "amplitude": amp,
                        "period": period, "phase": phase}

@@ -47,7 +47,7 @@ import numpy as np
 from riskmpc.config import PlannerConfig
 from riskmpc.dynamics import UnicycleParams, rollout
 from riskmpc.mapping.occupancy import OccupancyGridMap
-from riskmpc.planning.planner import static_points
+from riskmpc.planning.planner import perceived_static_points, scan_points
 from riskmpc.planning.problem import ProblemData, aggregate_risk
 from riskmpc.planning.solvers import clip_controls
 from riskmpc.prediction.cv import StaticPredictor
@@ -132,7 +132,7 @@ class DWAPlanner:
         return v, w
 
     def _obstacles(self, obs: Observation, x0: FloatArray, reach: float) -> tuple[FloatArray, FloatArray]:
-        """Obstacle discs (K, 2) centres and (K,) radii: tracks at their last position, occupied cells."""
+        """Obstacle discs (K, 2) centres and (K,) radii: tracks at their last position, occupied cells, scan hits."""
         cfg = self.cfg
         centres = [np.array([t.last_position for t in obs.tracks], dtype=float).reshape(-1, 2)]
         radii = [np.array([t.radius for t in obs.tracks], dtype=float)]
@@ -148,6 +148,11 @@ class DWAPlanner:
                 keep = keep[np.argsort(d[keep], kind="stable")[:_MAX_CELLS]]
             centres.append(pts[keep])
             radii.append(np.full(keep.size, res * math.sqrt(0.5)))
+        if cfg.risk.scan_points and obs.scan is not None:  # as the MPC: this scan's hits off the tracks
+            hits = scan_points(obs.scan, obs.tracks)
+            hits = hits[np.hypot(hits[:, 0] - x0[0], hits[:, 1] - x0[1]) <= reach]
+            centres.append(hits)
+            radii.append(np.full(hits.shape[0], cfg.risk.scan_point_radius))
         return np.concatenate(centres, axis=0), np.concatenate(radii)
 
     def _clearance(self, xy: FloatArray, centres: FloatArray, radii: FloatArray) -> FloatArray:
@@ -298,13 +303,7 @@ class DWAPlanner:
         grid, occupancy map term), so that C_bar is comparable across planners."""
         cfg = self.cfg
         grid = self.grid.as_grid()
-        reach = max(abs(x0[3]), cfg.v_max, abs(cfg.v_min)) * cfg.prediction_horizon * cfg.dt
-        pts = static_points(
-            grid.probabilities, grid.origin, grid.resolution, x0[:2],
-            radius=reach + cfg.robot_radius + cfg.risk.d_margin + 1.0,
-            max_points=cfg.risk.static_points, spacing=cfg.risk.static_point_spacing,
-            threshold=cfg.risk.occupied_threshold,
-        )
+        pts, pts_radius = perceived_static_points(obs, grid, cfg)
         data = ProblemData(
             x0=x0,
             u_prev=self._u_prev.copy(),
@@ -314,7 +313,7 @@ class DWAPlanner:
             obs_cov=np.asarray(prediction.cov),
             obs_radius=np.asarray(prediction.radii),
             static_xy=pts,
-            static_radius=np.full(pts.shape[0], grid.resolution * math.sqrt(0.5)),
+            static_radius=pts_radius,
             occupancy=grid,
         )
         return aggregate_risk(states[None], data, cfg)[0]

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -33,9 +33,19 @@ from riskmpc.planning.solvers import (
 )
 from riskmpc.prediction.base import Predictor
 from riskmpc.prediction.cv import ConstantVelocityPredictor, StaticPredictor
-from riskmpc.types import Control, FloatArray, Observation, PlanResult, PlanStatus, Prediction
+from riskmpc.types import (
+    Control,
+    FloatArray,
+    Observation,
+    OccupancyGrid,
+    PlanResult,
+    PlanStatus,
+    Prediction,
+    RangeScan,
+    Track,
+)
 
-__all__ = ["Planner", "PlanningError", "make_predictor", "static_points"]
+__all__ = ["Planner", "PlanningError", "make_predictor", "perceived_static_points", "scan_points", "static_points"]
 
 
 class PlanningError(RuntimeError):
@@ -58,6 +68,46 @@ def make_predictor(cfg: PlannerConfig) -> Predictor:
     raise ValueError(f"planner.predictor.type must be 'cv', 'none' or 'neural', got {pc.type!r}")
 
 
+def scan_points(scan: RangeScan, tracks: Sequence[Track] = (), *, exclude_margin: float = 0.25) -> FloatArray:
+    """The world positions (M, 2) of the beams of ``scan`` that hit something (range < max_range), without
+    the hits on tracked moving obstacles: a hit within (track radius + ``exclude_margin``) of a track's
+    last observed position is the track, not a static surface."""
+    hit = scan.ranges < scan.max_range
+    if not np.any(hit):
+        return np.zeros((0, 2))
+    x, y, heading = scan.pose
+    a = heading + scan.angles[hit]
+    r = scan.ranges[hit]
+    pts = np.column_stack([x + r * np.cos(a), y + r * np.sin(a)])
+    if tracks:
+        last = np.array([t.positions[-1] for t in tracks])
+        rad = np.array([t.radius for t in tracks]) + exclude_margin
+        d = np.hypot(pts[:, None, 0] - last[None, :, 0], pts[:, None, 1] - last[None, :, 1])
+        pts = pts[~np.any(d <= rad[None, :], axis=1)]
+    return pts
+
+
+def thin_points(
+    points: FloatArray, radii: FloatArray, center: FloatArray, *, radius: float, max_points: int, spacing: float
+) -> tuple[FloatArray, FloatArray]:
+    """The points (with their radii) whose surface lies within ``radius`` of ``center``, nearest surface first,
+    thinned greedily so that no two centres are closer than ``spacing``, at most ``max_points``."""
+    if max_points == 0 or points.shape[0] == 0:
+        return np.zeros((0, 2)), np.zeros(0)
+    d = np.hypot(points[:, 0] - center[0], points[:, 1] - center[1]) - radii
+    keep = np.flatnonzero(d <= radius)
+    keep = keep[np.argsort(d[keep], kind="stable")]
+    chosen: list[int] = []
+    for k in keep:
+        p = points[k]
+        if all(math.hypot(p[0] - points[c, 0], p[1] - points[c, 1]) >= spacing for c in chosen):
+            chosen.append(int(k))
+            if len(chosen) >= max_points:
+                break
+    idx = np.array(chosen, dtype=int)
+    return points[idx].reshape(-1, 2), radii[idx]
+
+
 def static_points(
     probabilities: FloatArray,
     origin: tuple[float, float],
@@ -77,18 +127,33 @@ def static_points(
     if iy.size == 0:
         return np.zeros((0, 2))
     pts = np.column_stack([origin[0] + (ix + 0.5) * resolution, origin[1] + (iy + 0.5) * resolution])
-    d = np.hypot(pts[:, 0] - center[0], pts[:, 1] - center[1])
-    keep = d <= radius
-    pts, d = pts[keep], d[keep]
-    order = np.argsort(d, kind="stable")
-    chosen: list[FloatArray] = []
-    for k in order:
-        p = pts[k]
-        if all(np.hypot(*(p - c)) >= spacing for c in chosen):
-            chosen.append(p)
-            if len(chosen) >= max_points:
-                break
-    return np.array(chosen).reshape(-1, 2)
+    pts, _ = thin_points(pts, np.zeros(pts.shape[0]), np.asarray(center, dtype=float), radius=radius,
+                         max_points=max_points, spacing=spacing)
+    return pts
+
+
+def perceived_static_points(obs: Observation, grid: OccupancyGrid, cfg: PlannerConfig) -> tuple[FloatArray, FloatArray]:
+    """The static obstacle points (M, 2) and radii (M,) a planner treats as obstacles at ``obs``: occupied
+    cells of ``grid`` (memory of what is out of view; a cell centre stands for a surface up to half a cell
+    diagonal away) and, with ``risk.scan_points``, this scan's hits off the tracked obstacles (exact surface
+    points, seen now); nearest surface first within the robot's reach over the horizon plus 1 m, thinned
+    to ``risk.static_point_spacing``, at most ``risk.static_points``. Shared by the MPC and DWA."""
+    rc = cfg.risk
+    x0 = obs.robot.as_array()
+    reach = max(abs(obs.robot.v), cfg.v_max, abs(cfg.v_min)) * cfg.prediction_horizon * cfg.dt
+    radius = reach + cfg.robot_radius + rc.d_margin + 1.0
+    cells = static_points(
+        grid.probabilities, grid.origin, grid.resolution, x0[:2], radius=radius,
+        max_points=4 * rc.static_points, spacing=rc.static_point_spacing, threshold=rc.occupied_threshold,
+    )
+    cand = [cells]
+    rad = [np.full(cells.shape[0], grid.resolution * math.sqrt(0.5))]
+    if rc.scan_points and obs.scan is not None:
+        hits = scan_points(obs.scan, obs.tracks)
+        cand.append(hits)
+        rad.append(np.full(hits.shape[0], rc.scan_point_radius))
+    return thin_points(np.concatenate(cand), np.concatenate(rad), x0[:2], radius=radius,
+                       max_points=rc.static_points, spacing=rc.static_point_spacing)
 
 
 class Planner:
@@ -130,13 +195,7 @@ class Planner:
         cfg = self.cfg
         x0 = obs.robot.as_array()
         grid = self.grid.as_grid()
-        reach = max(abs(obs.robot.v), cfg.v_max, abs(cfg.v_min)) * cfg.prediction_horizon * cfg.dt
-        pts = static_points(
-            grid.probabilities, grid.origin, grid.resolution, x0[:2],
-            radius=reach + cfg.robot_radius + cfg.risk.d_margin + 1.0,
-            max_points=cfg.risk.static_points, spacing=cfg.risk.static_point_spacing,
-            threshold=cfg.risk.occupied_threshold,
-        )
+        pts, pts_radius = perceived_static_points(obs, grid, cfg)
         return ProblemData(
             x0=x0,
             u_prev=self._u_prev.copy(),
@@ -146,7 +205,7 @@ class Planner:
             obs_cov=np.asarray(prediction.cov),
             obs_radius=np.asarray(prediction.radii),
             static_xy=pts,
-            static_radius=np.full(pts.shape[0], grid.resolution * math.sqrt(0.5)),
+            static_radius=pts_radius,
             occupancy=grid,
         )
 

@@ -223,14 +223,15 @@ def obstacle_risk_exact(states: FloatArray, data: ProblemData, cfg: PlannerConfi
     return c.sum(axis=2)
 
 
-def safety_violation(states: FloatArray, data: ProblemData, cfg: PlannerConfig) -> FloatArray:
+def safety_violation(states: FloatArray, data: ProblemData, cfg: PlannerConfig, *, split: bool = False) -> FloatArray:
     """Per-step slack s_i = max(0, max_j -g_ij) >= 0 of the safety constraints (29)/(30) over moving obstacles
-    and static points, for states (B, N+1, 5) -> (B, N). Zero when ``risk.constraint == "none"``."""
+    and static points, for states (B, N+1, 5) -> (B, N); with ``split`` (B, N, 2): the moving-obstacle and the
+    static-point slacks separately (the solvers' two slacks). Zero when ``risk.constraint == "none"``."""
     b, n1, _ = states.shape
-    out = np.zeros((b, n1 - 1))
+    out = np.zeros((b, n1 - 1, 2))
     r = cfg.risk
     if r.constraint == "none":
-        return out
+        return out if split else out[..., 0]
     px = states[:, 1:, 0][:, :, None]
     py = states[:, 1:, 1][:, :, None]
     if data.num_obstacles:
@@ -242,15 +243,15 @@ def safety_violation(states: FloatArray, data: ProblemData, cfg: PlannerConfig) 
             data.sqrt_lambda.T[None], rk.safe_distance(cfg.robot_radius, data.obs_radius, r.d_margin)[None, None, :],
             mode=r.constraint, k_sigma=r.k_sigma, kappa=rk.chance_quantile(r.chance_epsilon), smooth=False,
         )
-        out = np.maximum(out, np.max(-g, axis=2))
+        out[..., 0] = np.maximum(0.0, np.max(-g, axis=2))
     if data.num_static:
         dx = px - data.static_xy[None, None, :, 0]
         dy = py - data.static_xy[None, None, :, 1]
         g = rk.distance(rk.NumpyOps, dx, dy, False) - rk.safe_distance(
             cfg.robot_radius, data.static_radius, r.d_margin
         )[None, None, :]
-        out = np.maximum(out, np.max(-g, axis=2))
-    return out
+        out[..., 1] = np.maximum(0.0, np.max(-g, axis=2))
+    return out if split else out.max(axis=2)
 
 
 def evaluate_costs(
@@ -265,7 +266,8 @@ def evaluate_costs(
     tracking  = sum_{i=1..N} e_i^T Q e_i (7); control = sum_{i=0..N-1} u_i^T R u_i;
     smoothness = sum_i Delta u_i^T S Delta u_i with Delta u_0 = u_0 - u_{k-1}; terminal = e_N^T P e_N;
     risk = w_r sum_i sum_j C^(j)_{k+i} (23)-(25); map = w_r rho sum_i R_k(c(p_i)) (27);
-    safety = slack_weight * sum_i s_i, the exact penalty of the safety constraints (29)/(30)."""
+    safety = sum_i (slack_weight s_i + static_slack_weight s'_i), the exact penalty of the safety constraints
+    (29)/(30), s_i over the moving obstacles and s'_i over the static points."""
     w = cfg.weights
     q = np.asarray(w.Q)
     p_term = np.asarray(w.P)
@@ -285,7 +287,8 @@ def evaluate_costs(
         "terminal": terminal,
         "risk": w.risk * obstacle_risk_exact(states, data, cfg).sum(axis=1),
         "map": w.risk * w.map * (map_table or _direct(data, cfg))(x[..., 0], x[..., 1]).sum(axis=1),
-        "safety": cfg.risk.slack_weight * safety_violation(states, data, cfg).sum(axis=1),
+        "safety": (np.array([cfg.risk.slack_weight, cfg.risk.static_slack_weight])
+                   * safety_violation(states, data, cfg, split=True).sum(axis=1)).sum(axis=1),
     }
     return out
 

@@ -16,7 +16,10 @@ constraint slots). Cost terms are the smooth forms of ``riskmpc.planning.risk``:
   O(N^2 J) Gaussian sum per stage inside the NLP by a table of ~3000 numbers per solve (interpolation error
   below h^2 / 8 max|R''| between nodes, none at the nodes);
 * safety constraints (29)/(30) g_ij + S_i >= 0, S_i >= 0 with an exact L1 penalty on S_i, in
-  ``solver.constraint_slots`` slots per step shared by moving obstacles and static points. A constraint with
+  ``solver.constraint_slots`` slots per step shared by moving obstacles and static points. Each step has two
+  slacks, one for the moving obstacles (weight ``risk.slack_weight``) and one for the static points (the
+  larger ``risk.static_slack_weight``): a prediction whose inflated constraint cannot be met (wide
+  uncertainty) must not also relax the walls at the same step. A constraint with
   |c - p_0| - reach_i - d_safe - c_j sqrt(lambda_max) > 0.25 m (reach_i: the farthest any feasible rollout
   gets in i steps) holds for every dynamically feasible rollout and is left out exactly; the live ones are
   ranked by the same margin measured from the warm start's position at step i and the most threatening fill
@@ -88,6 +91,7 @@ __all__ = [
 ]
 
 _FAR = 1.0e3  # m: where unused obstacle and static-point slots sit
+_CONS = 8  # parameters per safety-constraint slot
 
 
 def _gaussian_weights(sigma: float = 1.0, truncate: float = 4.0) -> FloatArray:
@@ -100,7 +104,7 @@ def _gaussian_weights(sigma: float = 1.0, truncate: float = 4.0) -> FloatArray:
 
 
 _BLUR_WEIGHTS = _gaussian_weights()
-_FORMULATION = "stage-nlp-1"  # bump when the NLP changes in a way the C cache key would not see
+_FORMULATION = "stage-nlp-2"  # bump when the NLP changes in a way the C cache key would not see
 
 
 @dataclass
@@ -403,7 +407,8 @@ class _Compiled:
 @dataclass(frozen=True)
 class _Layout:
     """Sizes of one stage-wise NLP: horizon n, control horizon nc, risk slots jc, safety-constraint slots kc
-    per step (shared by moving obstacles and static points), window nodes per axis, slack on (1) or off (0)."""
+    per step (shared by moving obstacles and static points), window nodes per axis, slacks per step: 2
+    (moving obstacles, static points) or 0 (no safety constraints)."""
 
     n: int
     nc: int
@@ -413,11 +418,11 @@ class _Layout:
     ns: int
 
     @property
-    def nxs(self) -> int:  # [X, Y, psi, v, w, v_cmd_prev, w_cmd_prev, (S)]
+    def nxs(self) -> int:  # [X, Y, psi, v, w, v_cmd_prev, w_cmd_prev, (S_moving, S_static)]
         return 7 + self.ns
 
     @property
-    def nus(self) -> int:  # [v_cmd, w_cmd, (S of the next stage)]
+    def nus(self) -> int:  # [v_cmd, w_cmd, (S_moving, S_static of the next stage)]
         return 2 + self.ns
 
 
@@ -437,7 +442,8 @@ class _StageNlp:
         U = [ca.SX.sym(f"u{k}", nus) for k in range(n)]
         goal = ca.SX.sym("goal", 3)  # X_ref, Y_ref, psi_ref
         risk_p = ca.SX.sym("risk", 5 * lay.jc, n)  # per slot: mx, my, sqrt_lambda, d_safe, mask
-        cons_p = ca.SX.sym("cons", 7 * lay.kc * ns, n)  # per slot: mx, my, cov_a, cov_b, cov_d, sqrt_lambda, d_safe
+        # per slot: mx, my, cov_a, cov_b, cov_d, sqrt_lambda, d_safe, static flag
+        cons_p = ca.SX.sym("cons", _CONS * lay.kc * (1 if ns else 0), n)
         wpos = ca.SX.sym("wpos", 2)
         table = ca.SX.sym("table", lay.nodes * lay.nodes)
         params = ca.vertcat(goal, ca.vec(risk_p), ca.vec(cons_p), wpos, table)
@@ -458,18 +464,19 @@ class _StageNlp:
             )
         fopts = {"never_inline": True} if calls else {}
         risk_fun = ca.Function("step_risk", [px_s, py_s, rp_s], [risk_sum], fopts)
-        cp_s = ca.SX.sym("cp", 7 * lay.kc)
+        cp_s = ca.SX.sym("cp", _CONS * lay.kc)
         margins_s = [
             rk.safety_margin(
                 ops, px_s - cp_s[b], py_s - cp_s[b + 1], cp_s[b + 2], cp_s[b + 3], cp_s[b + 4], cp_s[b + 5],
                 cp_s[b + 6], mode=r.constraint if ns else "inflated", k_sigma=r.k_sigma, kappa=kappa, smooth=True,
             )
-            for b in range(0, 7 * lay.kc, 7)
+            for b in range(0, _CONS * lay.kc, _CONS)
         ]
         margin_fun = ca.Function("step_margins", [px_s, py_s, cp_s], [ca.vertcat(*margins_s)], fopts)
         terms: dict[str, Any] = {k: 0 for k in ("tracking", "control", "smoothness", "terminal", "risk", "map")}
         safety: Any = 0
         slack_sum: Any = 0
+        static_slack_sum: Any = 0
         g: list[Any] = []
         lbg: list[float] = []
         ubg: list[float] = []
@@ -484,21 +491,26 @@ class _StageNlp:
             eq.append(lo == hi)
 
         def safety_rows(k: int) -> None:
-            """g_ij + S_k >= 0 at stage k >= 1 (29)/(30); also the exact penalty of the diagnostics."""
+            """g_ij + S_k >= 0 at stage k >= 1 (29)/(30), S_k the step's moving-obstacle or static-point slack by
+            the slot's flag; also the exact penalty of the diagnostics."""
             nonlocal safety
             xk = X[k]
-            px, py, s = xk[0], xk[1], xk[7]
-            # a static point is a slot with zero covariance (see parameters())
-            mv = margin_fun(px, py, cons_p[:, k - 1])
+            px, py, s_mov, s_st = xk[0], xk[1], xk[7], xk[8]
+            # a static point is a slot with zero covariance and flag 1 (see parameters())
+            cp = cons_p[:, k - 1]
+            mv = margin_fun(px, py, cp)
             margins = [mv[i] for i in range(lay.kc)]
+            flags = [cp[_CONS * i + 7] for i in range(lay.kc)]
             start = len(g)
-            for gm in margins:
-                add(gm + s, 0.0, math.inf)
+            for gm, f in zip(margins, flags, strict=True):
+                add(gm + (1 - f) * s_mov + f * s_st, 0.0, math.inf)
             rows["safe"].append((start, len(g)))
-            worst = margins[0]
-            for gm in margins[1:]:
-                worst = ca.fmin(worst, gm)
-            safety += r.slack_weight * ca.fmax(0, -worst)
+            worst_mov = margins[0] + flags[0] * _FAR
+            worst_st = margins[0] + (1 - flags[0]) * _FAR
+            for gm, f in zip(margins[1:], flags[1:], strict=True):
+                worst_mov = ca.fmin(worst_mov, gm + f * _FAR)
+                worst_st = ca.fmin(worst_st, gm + (1 - f) * _FAR)
+            safety += r.slack_weight * ca.fmax(0, -worst_mov) + r.static_slack_weight * ca.fmax(0, -worst_st)
 
         for k in range(n):
             xk, uk = X[k], U[k]
@@ -510,7 +522,7 @@ class _StageNlp:
                 xk[4] + dt * (-xk[4] + uk[1]) / tw,
                 uk[0],
                 uk[1],
-            ] + ([uk[2]] if ns else [])
+            ] + ([uk[2], uk[3]] if ns else [])
             start = len(g)
             for i in range(nxs):
                 add(X[k + 1][i] - nxt[i], 0.0, 0.0)
@@ -541,6 +553,7 @@ class _StageNlp:
             terms["map"] += w.risk * w.map * interp(ca.vertcat(xn[0] - wpos[0], xn[1] - wpos[1]), table)
             if ns:
                 slack_sum += xn[7]
+                static_slack_sum += xn[8]
         start_path = len(g)
         if ns:
             safety_rows(n)
@@ -550,7 +563,7 @@ class _StageNlp:
             z_parts += [X[k], U[k]]
         z_parts.append(X[n])
         z = ca.vertcat(*z_parts)
-        total = sum(terms.values()) + r.slack_weight * slack_sum
+        total = sum(terms.values()) + r.slack_weight * slack_sum + r.static_slack_weight * static_slack_sum
         gg = ca.vertcat(*g)
         self.nz = int(z.shape[0])
         self.ng_total = int(gg.shape[0])
@@ -564,7 +577,7 @@ class _StageNlp:
             lbx[o : o + 2] = (cfg.v_min, -cfg.w_max)
             ubx[o : o + 2] = (cfg.v_max, cfg.w_max)
             if ns:
-                lbx[o + 2] = 0.0
+                lbx[o + 2 : o + 2 + ns] = 0.0
         self.lbx, self.ubx = lbx, ubx
         self.cost_fun = ca.Function("costs", [z, params], [ca.vertcat(*terms.values(), safety)])
         nlp = {"x": z, "p": params, "f": total, "g": gg}
@@ -770,7 +783,7 @@ class _GradientSolver:
         if m > self._static_capacity:
             self._static_capacity = m
         jc = self._obstacle_capacity
-        ns = 1 if self._use_slack else 0
+        ns = 2 if self._use_slack else 0
         kc = min(jc + self._static_capacity, self.cfg.solver.constraint_slots) if ns else 0
         if kc == 0:
             ns = 0
@@ -857,13 +870,13 @@ class _GradientSolver:
             risk[:, :j, 3] = ds[None, :]
             risk[:, :j, 4] = 1.0
         self._dropped = 0
-        cons = np.zeros((n, lay.kc, 7))
+        cons = np.zeros((n, lay.kc, _CONS))
         self._cons = cons
         cons[:, :, 0:2] = _FAR
         cons[:, :, 2] = cons[:, :, 4] = 1e-4
         if lay.kc and j + m:
-            # candidate rows: (N, J + M) of [x, y, cov_a, cov_b, cov_d, sqrt_lambda, d_safe]
-            cand = np.zeros((n, j + m, 7))
+            # candidate rows: (N, J + M) of [x, y, cov_a, cov_b, cov_d, sqrt_lambda, d_safe, static flag]
+            cand = np.zeros((n, j + m, _CONS))
             infl = np.zeros((n, j + m))
             if j:
                 cov = np.transpose(data.obs_cov, (1, 0, 2, 3))
@@ -881,6 +894,7 @@ class _GradientSolver:
                 # zero covariance: the margin of (30) is d - d_safe - kappa 1e-6 (the 1e-12 floor of its sqrt),
                 # compensated here so that a static point's constraint is exactly ||p - x_m|| >= d_safe
                 cand[:, j:, 6] = dsm[None, :] - (self._kappa * 1e-6 if r.constraint == "chance" else 0.0)
+                cand[:, j:, 7] = 1.0
                 infl[:, j:] = 0.0
             d0 = np.hypot(cand[..., 0] - x0[0], cand[..., 1] - x0[1])
             thresh = cand[..., 6] + infl
@@ -905,7 +919,8 @@ class _GradientSolver:
     # ------------------------------------------------------------------ packing
     def pack(self, lay: _Layout, data: ProblemData, states: FloatArray, controls: FloatArray,
              slack: FloatArray | None = None) -> FloatArray:
-        """Decision vector [x_0, u_0, ..., x_N] from states (N+1, 5), controls (N, 2), slack (N,) of steps 1..N."""
+        """Decision vector [x_0, u_0, ..., x_N] from states (N+1, 5), controls (N, 2), slacks (N, 2) of steps 1..N
+        (moving obstacles, static points)."""
         n, nxs, nus = lay.n, lay.nxs, lay.nus
         z = np.zeros((n + 1, nxs + nus))
         z[:, 0:5] = states
@@ -913,9 +928,9 @@ class _GradientSolver:
         z[1:, 5:7] = controls
         z[:n, nxs : nxs + 2] = controls
         if lay.ns:
-            s = np.zeros(n) if slack is None else np.asarray(slack, dtype=float)
-            z[1:, 7] = s
-            z[:n, nxs + 2] = s
+            s = np.zeros((n, lay.ns)) if slack is None else np.asarray(slack, dtype=float).reshape(n, lay.ns)
+            z[1:, 7 : 7 + lay.ns] = s
+            z[:n, nxs + 2 : nxs + 2 + lay.ns] = s
         return z.ravel()[: self._nlp_nz(lay)]
 
     @staticmethod
@@ -927,7 +942,7 @@ class _GradientSolver:
         full = np.concatenate([z, np.zeros(nus)]).reshape(n + 1, nxs + nus)
         states = full[:, 0:5].copy()
         controls = full[:n, nxs : nxs + 2].copy()
-        slack = full[1:, 7].copy() if lay.ns else np.zeros(0)
+        slack = full[1:, 7 : 7 + lay.ns].copy() if lay.ns else np.zeros(0)
         return states, controls, slack
 
     def shift_duals(self, nlp: _StageNlp, lam_g: FloatArray | None, lam_x: FloatArray | None) -> tuple[
@@ -1057,8 +1072,9 @@ class _GradientSolver:
             nlp.set_max_iter(target)
 
     def _slack_guess(self, states: FloatArray) -> FloatArray:
-        """Initial S_i = max(0, -min_j g_ij) of the constraints in the slots at the guess positions (N,)."""
-        c = self._cons  # (N, kc, 7)
+        """Initial slacks (N, 2): max(0, -min g_ij) over the moving-obstacle and the static-point slots at the
+        guess positions."""
+        c = self._cons  # (N, kc, _CONS)
         dx = states[1:, 0:1] - c[..., 0]
         dy = states[1:, 1:2] - c[..., 1]
         d2 = dx * dx + dy * dy + rk.DELTA_D**2
@@ -1069,7 +1085,10 @@ class _GradientSolver:
             g = d - c[..., 6] - self._kappa * np.sqrt(np.maximum(var, 0.0) + 1e-12)
         else:
             g = d - r.k_sigma * c[..., 5] - c[..., 6]
-        return np.maximum(0.0, -g.min(axis=1))
+        static = c[..., 7] > 0.5
+        g_mov = np.where(static, np.inf, g).min(axis=1) if g.shape[1] else np.full(g.shape[0], np.inf)
+        g_st = np.where(static, g, np.inf).min(axis=1) if g.shape[1] else np.full(g.shape[0], np.inf)
+        return np.maximum(0.0, -np.column_stack([g_mov, g_st]))
 
     def _best_rollout(self, data: ProblemData, guess: Guess, controls: FloatArray | None) -> tuple[
         FloatArray, FloatArray, str
@@ -1193,6 +1212,7 @@ def _reference_function(cfg: PlannerConfig, n: int, nc: int, jc: int, mc: int, g
             terms["terminal"] = p_w[0] * ex**2 + p_w[1] * ey**2 + p_w[2] * eps2
         risk_i: Any = 0
         margins: list[Any] = []
+        static_margins: list[Any] = []
         map_i = r.alpha * occ_fun(ca.vertcat(xn[0], xn[1]), occ)
         for j in range(jc):
             b = 6 * i
@@ -1217,14 +1237,15 @@ def _reference_function(cfg: PlannerConfig, n: int, nc: int, jc: int, mc: int, g
             for mm in range(mc):
                 dsm = rk.safe_distance(cfg.robot_radius, st[2, mm], r.d_margin)
                 gm = rk.distance(ops, xn[0] - st[0, mm], xn[1] - st[1, mm], False) - dsm
-                margins.append(st[3, mm] * gm + (1 - st[3, mm]) * 1e6)
+                static_margins.append(st[3, mm] * gm + (1 - st[3, mm]) * 1e6)
         terms["risk"] += w.risk * risk_i
         terms["map"] += w.risk * w.map * map_i
-        if margins:
-            worst = margins[0]
-            for gm in margins[1:]:
-                worst = ca.fmin(worst, gm)
-            safety += r.slack_weight * ca.fmax(0, -worst)
+        for group, weight in ((margins, r.slack_weight), (static_margins, r.static_slack_weight)):
+            if group:
+                worst = group[0]
+                for gm in group[1:]:
+                    worst = ca.fmin(worst, gm)
+                safety += weight * ca.fmax(0, -worst)
     z = ca.vertcat(ca.vec(X), ca.vec(Uc))
     return ca.Function("costs_exact", [z, params], [ca.vertcat(*terms.values(), safety)])
 
