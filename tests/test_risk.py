@@ -148,3 +148,22 @@ def test_map_risk_table_equals_direct_evaluation():
     pts = data.x0[:2] + rng.uniform(-3.0, 3.0, (500, 2))  # inside and outside the window
     np.testing.assert_allclose(table(pts[:, 0], pts[:, 1]), map_risk_exact(pts[:, 0], pts[:, 1], data, cfg),
                                rtol=1e-12)
+
+
+def test_smooth_truncated_risk_follows_the_exact_one_without_a_kink():
+    """With ``influence_distance`` the smooth risk is 1/(smin(z, z_c) + eps) - 1/(z_c + eps): within a few
+    percent of the exact truncated (23) away from the corner, never negative, and with a bounded second
+    derivative at z_c (a kink there made IPOPT stall at its iteration limit near standing people)."""
+    zc, eps = 0.5, 0.05
+    d_safe = 0.7
+    z = np.linspace(0.05, 1.5, 2901)
+    dx = d_safe + z
+    kw = dict(k_sigma=0.0, epsilon=eps, c_max=200.0, influence_distance=zc)
+    smooth = rk.collision_risk(rk.NumpyOps, dx, 0.0 * dx, 0.0, d_safe, smooth=True, **kw)
+    exact = rk.collision_risk(rk.NumpyOps, dx, 0.0 * dx, 0.0, d_safe, smooth=False, **kw)
+    assert np.all(smooth >= -1e-12)
+    away = np.abs(z - zc) > 0.1
+    assert np.max(np.abs(smooth - exact)[away & (z > 0.2)]) < 0.02 * (1.0 / (0.2 + eps))
+    h = z[1] - z[0]
+    second = np.diff(smooth, 2) / h**2
+    assert np.max(np.abs(second[(z[1:-1] > 0.3)])) < 200.0  # 1/(z+eps) alone: 2/(0.35)^3 = 47 at z = 0.3

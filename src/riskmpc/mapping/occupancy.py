@@ -166,11 +166,12 @@ class OccupancyGridMap:
         np.clip(self._l, self._cfg.l_min, self._cfg.l_max, out=self._l)
 
     def _linear(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
-        """Unique flat indices iy * nx + ix of the cells containing the points inside the grid."""
+        """Flat indices iy * nx + ix of the cells containing the points inside the grid (repeats kept: the
+        callers mark boolean masks, where a repeat costs nothing and sorting them out would cost a sort)."""
         fx = np.floor((px - self._origin[0]) / self._res)
         fy = np.floor((py - self._origin[1]) / self._res)
         ok = (fx >= 0) & (fx < self._nx) & (fy >= 0) & (fy < self._ny)
-        return np.unique(fy[ok].astype(np.intp) * self._nx + fx[ok].astype(np.intp))
+        return fy[ok].astype(np.intp) * self._nx + fx[ok].astype(np.intp)
 
     # ------------------------------------------------------------------ construction
     @classmethod

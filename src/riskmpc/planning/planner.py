@@ -97,14 +97,17 @@ def thin_points(
     d = np.hypot(points[:, 0] - center[0], points[:, 1] - center[1]) - radii
     keep = np.flatnonzero(d <= radius)
     keep = keep[np.argsort(d[keep], kind="stable")]
+    pts = points[keep]
+    blocked = np.zeros(keep.size, dtype=bool)
     chosen: list[int] = []
-    for k in keep:
-        p = points[k]
-        if all(math.hypot(p[0] - points[c, 0], p[1] - points[c, 1]) >= spacing for c in chosen):
-            chosen.append(int(k))
-            if len(chosen) >= max_points:
-                break
-    idx = np.array(chosen, dtype=int)
+    for i in range(keep.size):
+        if blocked[i]:
+            continue
+        chosen.append(i)
+        if len(chosen) >= max_points:
+            break
+        blocked |= np.hypot(pts[:, 0] - pts[i, 0], pts[:, 1] - pts[i, 1]) < spacing
+    idx = keep[np.array(chosen, dtype=int)]
     return points[idx].reshape(-1, 2), radii[idx]
 
 

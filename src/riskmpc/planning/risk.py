@@ -130,9 +130,11 @@ def collision_risk(
         return ops.where(z > 0, far, c_max)
     zs = 0.5 * (z + ops.sqrt(z * z + DELTA_Z**2))
     near = (c_max - 1.0 / epsilon) * 0.5 * (1.0 - ops.tanh(0.5 * z / DELTA_Z))  # sigmoid(-z/delta), no overflow
-    far = 1.0 / (zs + epsilon) - offset
     if influence_distance is not None:
-        far = 0.5 * (far + ops.sqrt(far * far + 1e-6))
+        # truncation at z_c as a smooth min(z, z_c) of width delta_z: C^2, no kink for the Newton steps
+        zc = influence_distance
+        zs = 0.5 * (zs + zc - ops.sqrt((zs - zc) ** 2 + DELTA_Z**2))
+    far = 1.0 / (zs + epsilon) - offset
     return far + near
 
 
