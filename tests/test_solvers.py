@@ -119,3 +119,35 @@ def test_an_unmeetable_prediction_does_not_relax_the_walls(solver_type):
     assert d_wall >= cfg.robot_radius + 0.05 + cfg.risk.d_margin - 1e-4  # ... the wall's is not
     split = safety_violation(out.states[None], data, cfg, split=True)[0]
     assert split[:, 0].max() > 0.5 and split[:, 1].max() < 1e-4
+
+
+def test_far_obstacles_leave_the_nlp_when_the_risk_is_truncated():
+    """With ``risk.influence_distance`` an obstacle no rollout can bring within reach of its truncated risk
+    gets no risk slot; the plan is the one computed without those obstacles at all (map term off, as it
+    counts every obstacle)."""
+    from dataclasses import replace
+
+    over = {"solver": {"codegen": False}, "risk": {"influence_distance": 0.3}, "weights": {"map": 0.0}}
+    cfg, data = problem(planner_config(over), obstacles=3, static=2, seed=5, occupancy=False)
+    n = cfg.prediction_horizon
+    ang = np.linspace(0.0, 2.0 * np.pi, 10, endpoint=False)
+    far = np.column_stack([2.5 + 8.0 * np.cos(ang), 2.5 + 8.0 * np.sin(ang)])  # 8 m from the robot
+    many = replace(
+        data,
+        obs_mean=np.concatenate([data.obs_mean, np.repeat(far[:, None, :], n, axis=1)]),
+        obs_cov=np.concatenate([data.obs_cov, np.tile(0.01 * np.eye(2), (10, n, 1, 1))]),
+        obs_radius=np.concatenate([data.obs_radius, np.full(10, 0.3)]),
+    )
+    pruned = IpoptSolver(cfg)
+    kept = pruned.risk_obstacles(many)
+    assert set(kept) <= {0, 1, 2}
+    full = IpoptSolver(cfg)
+    full.risk_obstacles = lambda d: np.arange(d.num_obstacles)  # every obstacle in a slot: the reference
+    a = pruned.solve(many, cold_guess(many, cfg))
+    b = full.solve(many, cold_guess(many, cfg))
+    assert a.success and b.success
+    assert pruned._nlp.lay.jc < full._nlp.lay.jc
+    np.testing.assert_allclose(a.controls, b.controls, atol=1e-4)
+    # under the paper's unbounded (23) every obstacle keeps its slot
+    cfg0 = planner_config({"solver": {"codegen": False}})
+    assert len(IpoptSolver(cfg0).risk_obstacles(many)) == 13

@@ -94,6 +94,16 @@ _FAR = 1.0e3  # m: where unused obstacle and static-point slots sit
 _CONS = 8  # parameters per safety-constraint slot
 
 
+def iteration_levels(max_iter: int) -> list[int]:
+    """The iteration limits a time budget may impose, highest first: max_iter, max_iter / 2, ... down to 3."""
+    levels = [int(max_iter)]
+    while levels[-1] // 2 >= 3:
+        levels.append(levels[-1] // 2)
+    if levels[-1] > 3:
+        levels.append(3)
+    return levels
+
+
 def _gaussian_weights(sigma: float = 1.0, truncate: float = 4.0) -> FloatArray:
     """The 1-D kernel of ``scipy.ndimage.gaussian_filter`` (sigma in cells): exp(-x^2 / 2 sigma^2), |x| <= radius
     = int(truncate sigma + 0.5), normalised to sum 1."""
@@ -629,7 +639,9 @@ class _StageNlp:
         self.np = int(params.shape[0])
         self.variant = "vm"  # "vm" (CasADi virtual machine), "calls" or "inline" (compiled libraries)
         self.library: Path | None = None
+        self._bound: dict[tuple[str | None, int], tuple[Any, ...]] = {}
         self._bind(ca.nlpsol(f"riskmpc_{plugin}", plugin, nlp, opts))
+        self._bound[(None, self.max_iter)] = (self.solver, self.args, self.res, self._buf, self._trigger, opts)
         self._compile: _Compiled | None = None
         self._key: str | None = None
 
@@ -653,15 +665,24 @@ class _StageNlp:
         self._buf, self._trigger = buf, trigger
 
     def set_max_iter(self, max_iter: int) -> None:
-        """Rebuild the solver (from the compiled library when there is one) with another iteration limit."""
-        opts = dict(self.opts)
-        if self.plugin == "fatrop":
-            opts["fatrop"] = dict(opts["fatrop"], max_iter=int(max_iter))
+        """Use a solver (from the compiled library when there is one) with another iteration limit. Building
+        one costs a few hundred ms, so each (library, limit) is built once and kept: callers pick limits from a
+        few levels (``iteration_levels``), never a new number per solve."""
+        key = (None if self.library is None else str(self.library), int(max_iter))
+        bound = self._bound.get(key)
+        if bound is None:
+            opts = dict(self.opts)
+            if self.plugin == "fatrop":
+                opts["fatrop"] = dict(opts["fatrop"], max_iter=int(max_iter))
+            else:
+                opts["ipopt.max_iter"] = int(max_iter)
+            source: Any = str(self.library) if self.library is not None else self.nlp
+            self._bind(ca.nlpsol(f"riskmpc_{self.plugin}", self.plugin, source, opts))
+            self.opts = opts
+            self._bound[key] = (self.solver, self.args, self.res, self._buf, self._trigger, opts)
         else:
-            opts["ipopt.max_iter"] = int(max_iter)
-        source: Any = str(self.library) if self.library is not None else self.nlp
-        self._bind(ca.nlpsol(f"riskmpc_{self.plugin}", self.plugin, source, opts))
-        self.opts, self.max_iter = opts, int(max_iter)
+            self.solver, self.args, self.res, self._buf, self._trigger, self.opts = bound
+        self.max_iter = int(max_iter)
 
     def call(self) -> dict[str, Any]:
         """Solve with the values in ``self.args``; results in ``self.res``; returns the solver statistics."""
@@ -701,6 +722,8 @@ class _StageNlp:
                 try:
                     self._bind(ca.nlpsol(f"riskmpc_{self.plugin}", self.plugin, str(lib), self.opts))
                     self.variant, self.library = variant, lib
+                    self._bound[(str(lib), self.max_iter)] = (
+                        self.solver, self.args, self.res, self._buf, self._trigger, self.opts)
                     break
                 except RuntimeError:  # a stale or broken library: drop it
                     lib.unlink(missing_ok=True)
@@ -776,8 +799,26 @@ class _GradientSolver:
         self.last_stats: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ layout / build
-    def _layout(self, data: ProblemData) -> _Layout:
-        j, m = data.num_obstacles, data.num_static
+    def risk_obstacles(self, data: ProblemData) -> np.ndarray:
+        """Indices of the obstacles that get a risk slot in the NLP. All of them under the paper's (23), which
+        is positive at any distance; with ``risk.influence_distance`` z_c only those some feasible rollout can
+        bring within z_c (+ 0.25 m) of their inflated safety distance: for the others the truncated risk is
+        zero along every rollout (up to the O(delta_z^2) tail of its smooth form), so leaving them out changes
+        no optimum and keeps the NLP small in crowds."""
+        j = data.num_obstacles
+        zc = self.cfg.risk.influence_distance
+        if zc is None or j == 0:
+            return np.arange(j)
+        cfg, r = self.cfg, self.cfg.risk
+        reach = reach_bound(data.x0, cfg) * cfg.dt * np.arange(1, self.n + 1)  # (N,)
+        d0 = np.hypot(data.obs_mean[..., 0] - data.x0[0], data.obs_mean[..., 1] - data.x0[1])  # (J, N)
+        ds = rk.safe_distance(cfg.robot_radius, data.obs_radius, r.d_margin)  # (J,)
+        gap = d0 - reach[None, :] - r.k_sigma * data.sqrt_lambda - ds[:, None]
+        return np.flatnonzero(gap.min(axis=1) <= zc + 0.25)
+
+    def _layout(self, data: ProblemData, risk_count: int | None = None) -> _Layout:
+        m = data.num_static
+        j = data.num_obstacles if risk_count is None else int(risk_count)
         if j > self._obstacle_capacity:
             self._obstacle_capacity = 1 << (j - 1).bit_length()
         if m > self._static_capacity:
@@ -853,7 +894,8 @@ class _GradientSolver:
         can become active (``live``: |c - p_0| - reach_i - d_safe - c_j sqrt(lambda_max) <= 0.25 m, else it
         holds for every feasible rollout), ranked by the same margin measured from the warm start's position
         at step i (``guess``; p_0 without one); the ``kc`` most threatening get a slot."""
-        lay = self._layout(data)
+        rel = self.risk_obstacles(data)
+        lay = self._layout(data, rel.size)
         cfg, r, n = self.cfg, self.cfg.risk, self.n
         j, m = data.num_obstacles, data.num_static
         x0 = data.x0
@@ -865,10 +907,11 @@ class _GradientSolver:
             mean = np.transpose(data.obs_mean, (1, 0, 2))  # (N, J, 2)
             sl = data.sqrt_lambda.T  # (N, J)
             ds = rk.safe_distance(cfg.robot_radius, data.obs_radius, r.d_margin)  # (J,)
-            risk[:, :j, 0:2] = mean
-            risk[:, :j, 2] = sl
-            risk[:, :j, 3] = ds[None, :]
-            risk[:, :j, 4] = 1.0
+            nr = rel.size
+            risk[:, :nr, 0:2] = mean[:, rel]
+            risk[:, :nr, 2] = sl[:, rel]
+            risk[:, :nr, 3] = ds[None, rel]
+            risk[:, :nr, 4] = 1.0
         self._dropped = 0
         cons = np.zeros((n, lay.kc, _CONS))
         self._cons = cons
@@ -1067,8 +1110,8 @@ class _GradientSolver:
         self._t_setup = max(setup, 0.98 * self._t_setup)
         sc = self.cfg.solver
         fit = int(0.9 * (sc.max_solve_ms / 1e3 - 2.0 * self._t_setup) / self._t_iter)
-        target = max(3, min(sc.max_iter, fit))
-        if target < nlp.max_iter or (target > nlp.max_iter and target >= 1.5 * nlp.max_iter):
+        target = next((lv for lv in iteration_levels(sc.max_iter) if lv <= fit), 3)
+        if target < nlp.max_iter or (target > nlp.max_iter and fit >= 1.5 * target):
             nlp.set_max_iter(target)
 
     def _slack_guess(self, states: FloatArray) -> FloatArray:
