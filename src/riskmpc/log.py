@@ -113,7 +113,7 @@ class EpisodeLog:
                         step=int(s["step"]),
                         occupancy=data[f"snapshot/{i}/occupancy"],
                         risk=data[f"snapshot/{i}/risk"],
-                        extent=tuple(s["extent"]),  # type: ignore[arg-type]
+                        extent=tuple(s["extent"]),
                     )
                     for i, s in enumerate(header["snapshots"])
                 ]

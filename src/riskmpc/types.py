@@ -208,7 +208,7 @@ class OccupancyGrid:
         ny, nx = self.shape
         xs = self.origin[0] + (np.arange(nx) + 0.5) * self.resolution
         ys = self.origin[1] + (np.arange(ny) + 0.5) * self.resolution
-        return xs, ys
+        return np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)
 
 
 @dataclass(frozen=True)

@@ -193,7 +193,7 @@ def _metrics_figure(records: Sequence[EpisodeRecord], planners: Sequence[str]) -
     per = {p: [episode_values(r) for r in records if r.planner == p] for p in planners}
     for i, key in enumerate(METRICS):
         ax = fig.add_subplot(rows, cols, i + 1)
-        data = [[v[key] for v in per[p] if v[key] is not None] for p in planners]
+        data = [[x for x in (v[key] for v in per[p]) if x is not None] for p in planners]
         keep = [k for k, d in enumerate(data) if d]
         if keep:
             ax.boxplot([data[k] for k in keep], showmeans=True)

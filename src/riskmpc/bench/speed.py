@@ -190,8 +190,9 @@ def run_case(scenario: ScenarioConfig, *, do_mpc: bool = True, progress: bool = 
     case["build_ms"] = build_ms
     case["do_mpc_build_ms"] = ref_build_ms if ref is not None else None
     case["compiled"] = getattr(planner.solver, "variant", None)  # "vm", "calls", "inline" (None: not an NLP)
-    if getattr(planner.solver, "codegen_error", None):
-        case["codegen_error"] = planner.solver.codegen_error
+    codegen_error = getattr(planner.solver, "codegen_error", None)
+    if codegen_error:
+        case["codegen_error"] = codegen_error
     case["status"] = dict(statuses)
     case["collision_steps"] = collisions
     case["min_clearance"] = min_clearance

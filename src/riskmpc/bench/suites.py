@@ -377,6 +377,7 @@ def _paper(spec: SuiteSpec, seed: int, rng: np.random.Generator) -> Episode:
         speed = float(rng.uniform(*p.speed))
         radius = float(rng.uniform(*p.mover_radius))
         for _try in range(30):
+            phi: float
             if rng.random() < p.route_fraction:
                 s = rng.uniform(0.15, 0.9)
                 cross = start + s * route + rng.normal(0.0, 0.5) * normal
@@ -441,10 +442,10 @@ def _mover(kind: str, cross: np.ndarray, t_c: float, phi: float, speed: float, r
         omega = speed / r_orbit * (1.0 if rng.random() < 0.5 else -1.0)
         theta_c = rng.uniform(-math.pi, math.pi)
         center = cross - r_orbit * _unit(theta_c)
-        st = center + r_orbit * _unit(theta_c - omega * t_c)
+        st_orbit = center + r_orbit * _unit(theta_c - omega * t_c)
         lx, ly = p.size
         center = np.clip(center, 0.0, [lx, ly])
-        st_c = _clip_point(st, radius, p)
+        st_c = _clip_point(st_orbit, radius, p)
         return base | {"start": st_c, "center": (float(center[0]), float(center[1])), "angular_speed": float(omega)}
     # constant velocity (eq. (9))
     st = _clip_point(cross - speed * t_c * u, radius, p)

@@ -57,7 +57,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, cast
 
 import casadi as ca
 import numpy as np
@@ -73,6 +73,9 @@ from riskmpc.planning.problem import (
     safety_violation,
 )
 from riskmpc.types import FloatArray
+
+if TYPE_CHECKING:
+    from typing_extensions import Buffer  # ndarray supports the buffer protocol; NumPy's stubs say so only for 3.12+
 
 __all__ = [
     "FatropSolver",
@@ -294,7 +297,7 @@ class ReachWindow:
         """(origin = node 0 in world coordinates (m), table (nodes, nodes) indexed [iy, ix]) for ``data``."""
         r = self.cfg.risk
         ix0, iy0, wx0, wy0 = self.corner(data)
-        ax = self.h * np.arange(self.nodes)
+        ax = np.asarray(self.h * np.arange(self.nodes), dtype=float)
         table = map_gaussian_nodes(wx0 + ax, wy0 + ax, data, self.cfg)
         if r.alpha:
             table += r.alpha * self._occupancy(data, ix0, iy0)
@@ -612,7 +615,7 @@ class _StageNlp:
             }
             opts.update({f"ipopt.{k}": v for k, v in sc.ipopt_options.items()})
         elif plugin == "fatrop":
-            fopts: dict[str, Any] = {
+            fatrop_opts: dict[str, Any] = {
                 "print_level": 0,
                 "max_iter": sc.max_iter,
                 "tol": sc.tolerance,
@@ -620,7 +623,7 @@ class _StageNlp:
                 "acceptable_iter": 5,
                 "mu_init": 1e-2,
             }
-            fopts.update(sc.fatrop_options)
+            fatrop_opts.update(sc.fatrop_options)
             opts = {
                 "structure_detection": "manual",
                 "N": n,
@@ -628,7 +631,7 @@ class _StageNlp:
                 "nu": [nus] * n + [0],
                 "ng": ng,
                 "equality": eq,
-                "fatrop": fopts,
+                "fatrop": fatrop_opts,
                 "print_time": False,
                 "error_on_fail": False,
             }
@@ -659,9 +662,9 @@ class _StageNlp:
         buf, trigger = solver.buffer()
         names_in, names_out = solver.name_in(), solver.name_out()
         for name, arr in self.args.items():
-            buf.set_arg(names_in.index(name), memoryview(arr))
+            buf.set_arg(names_in.index(name), memoryview(cast("Buffer", arr)))
         for name, arr in self.res.items():
-            buf.set_res(names_out.index(name), memoryview(arr))
+            buf.set_res(names_out.index(name), memoryview(cast("Buffer", arr)))
         self._buf, self._trigger = buf, trigger
 
     def set_max_iter(self, max_iter: int) -> None:
@@ -700,7 +703,7 @@ class _StageNlp:
         if self._key is None:
             h = hashlib.sha256()
             # the solver's options (tolerances, iteration limits) do not change the generated functions
-            h.update(f"{_FORMULATION}|{ca.__version__}|{self.plugin}".encode())
+            h.update(f"{_FORMULATION}|{cast(Any, ca).__version__}|{self.plugin}".encode())
             h.update(ca.Function("nlp", [self.nlp["x"], self.nlp["p"]], [self.nlp["f"], self.nlp["g"]]).serialize()
                      .encode())
             self._key = h.hexdigest()[:24]
@@ -1142,7 +1145,9 @@ class _GradientSolver:
             cands.append(("iterate", *clip_controls(controls, data.x0, cfg)))
         best = None
         for how, u, x in cands:
-            j = float(sum(evaluate_costs(x[None], u[None], data, cfg).values())[0])
+            total = sum(evaluate_costs(x[None], u[None], data, cfg).values())
+            assert isinstance(total, np.ndarray)  # evaluate_costs always returns cost terms
+            j = float(total[0])
             if best is None or j < best[0]:
                 best = (j, x, u, how)
         assert best is not None
@@ -1354,7 +1359,9 @@ class SamplingSolver:
                 time_limited = it + 1 < sc.iterations
                 break
         mean_u, mean_x = clip_controls(nominal, data.x0, cfg)
-        mean_j = float(sum(evaluate_costs(mean_x[None], mean_u[None], data, cfg, table).values())[0])
+        mean_total = sum(evaluate_costs(mean_x[None], mean_u[None], data, cfg, table).values())
+        assert isinstance(mean_total, np.ndarray)  # evaluate_costs always returns cost terms
+        mean_j = float(mean_total[0])
         if mean_j <= best_j or best_x is None:
             best_u, best_x, best_j = mean_u, mean_x, mean_j
         ok = bool(np.isfinite(best_j) and np.all(np.isfinite(best_x)))

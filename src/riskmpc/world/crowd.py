@@ -134,9 +134,9 @@ def circle_crossing(
             raise ValueError(f"{name} must be a positive number, got {value!r}")
     c = np.asarray(center, dtype=float)
     others: list[tuple[FloatArray, float]] = []
-    for p in (robot_start, robot_goal):
-        if p is not None:
-            others.append((np.asarray(p, dtype=float), float(robot_radius)))
+    for anchor in (robot_start, robot_goal):
+        if anchor is not None:
+            others.append((np.asarray(anchor, dtype=float), float(robot_radius)))
     starts: list[FloatArray] = []
     tries = 0
     while len(starts) < num_humans:

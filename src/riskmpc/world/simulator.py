@@ -193,7 +193,7 @@ def run_episode(
         dt=scenario.world.dt,
         robot_radius=scenario.world.robot.radius,
         goal=tuple(scenario.world.goal),  # type: ignore[arg-type]
-        time=np.arange(kk + 1) * scenario.world.dt,
+        time=np.asarray(np.arange(kk + 1) * scenario.world.dt, dtype=float),
         states=np.array(states),
         psi_ref=np.array(psi_ref),
         controls=np.array(controls).reshape(kk, 2),
