@@ -27,6 +27,8 @@ demo: setup
 
 ## The test suite (slow end-to-end tests included)
 test: setup-dev
+	$(VENV)/bin/ruff check src tests
+	$(VENV)/bin/mypy src
 	$(VENV)/bin/pytest -q
 
 test-fast: setup-dev
