@@ -29,6 +29,7 @@ from riskmpc.planning.solvers import (
     clip_controls,
     cold_guess,
     make_solver,
+    reach_bound,
     shifted_guess,
 )
 from riskmpc.prediction.base import Predictor
@@ -143,7 +144,7 @@ def perceived_static_points(obs: Observation, grid: OccupancyGrid, cfg: PlannerC
     to ``risk.static_point_spacing``, at most ``risk.static_points``. Shared by the MPC and DWA."""
     rc = cfg.risk
     x0 = obs.robot.as_array()
-    reach = max(abs(obs.robot.v), cfg.v_max, abs(cfg.v_min)) * cfg.prediction_horizon * cfg.dt
+    reach = reach_bound(x0, cfg) * cfg.prediction_horizon * cfg.dt
     radius = reach + cfg.robot_radius + rc.d_margin + 1.0
     cells = static_points(
         grid.probabilities, grid.origin, grid.resolution, x0[:2], radius=radius,

@@ -644,7 +644,7 @@ class _StageNlp:
         self.library: Path | None = None
         self._bound: dict[tuple[str | None, int], tuple[Any, ...]] = {}
         self._bind(ca.nlpsol(f"riskmpc_{plugin}", plugin, nlp, opts))
-        self._bound[(None, self.max_iter)] = (self.solver, self.args, self.res, self._buf, self._trigger, opts)
+        self._remember()
         self._compile: _Compiled | None = None
         self._key: str | None = None
 
@@ -681,11 +681,16 @@ class _StageNlp:
                 opts["ipopt.max_iter"] = int(max_iter)
             source: Any = str(self.library) if self.library is not None else self.nlp
             self._bind(ca.nlpsol(f"riskmpc_{self.plugin}", self.plugin, source, opts))
-            self.opts = opts
-            self._bound[key] = (self.solver, self.args, self.res, self._buf, self._trigger, opts)
+            self.opts, self.max_iter = opts, int(max_iter)
+            self._remember()
         else:
             self.solver, self.args, self.res, self._buf, self._trigger, self.opts = bound
-        self.max_iter = int(max_iter)
+            self.max_iter = int(max_iter)
+
+    def _remember(self) -> None:
+        """Keep the bound solver under (library, max_iter) for ``set_max_iter``."""
+        key = (None if self.library is None else str(self.library), self.max_iter)
+        self._bound[key] = (self.solver, self.args, self.res, self._buf, self._trigger, self.opts)
 
     def call(self) -> dict[str, Any]:
         """Solve with the values in ``self.args``; results in ``self.res``; returns the solver statistics."""
@@ -725,8 +730,7 @@ class _StageNlp:
                 try:
                     self._bind(ca.nlpsol(f"riskmpc_{self.plugin}", self.plugin, str(lib), self.opts))
                     self.variant, self.library = variant, lib
-                    self._bound[(str(lib), self.max_iter)] = (
-                        self.solver, self.args, self.res, self._buf, self._trigger, self.opts)
+                    self._remember()
                     break
                 except RuntimeError:  # a stale or broken library: drop it
                     lib.unlink(missing_ok=True)
