@@ -134,3 +134,30 @@ def test_equals_textbook_kalman_through_A_o():
         mean, cov = _reference_kalman(tr, 12, 0.15, now)
         np.testing.assert_allclose(pred.mean[0], mean, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(pred.cov[0], cov, rtol=1e-9, atol=1e-12)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 6), st.integers(1, 30))
+def test_tracks_filtered_together_equal_each_filtered_alone(seed, tracks, n):
+    """Tracks observed at the same time stamps share their gains (``predict`` filters them in one product);
+    the result equals the filter of each track alone (``_filter_axis``), also for mixed stamps and lengths."""
+    rng = np.random.default_rng(seed)
+    common = np.cumsum(rng.uniform(0.05, 0.3, n))
+    pred = ConstantVelocityPredictor(max_history=12)
+    trs = []
+    for i in range(tracks):
+        if rng.random() < 0.3:  # own stamps
+            times = np.cumsum(rng.uniform(0.05, 0.3, rng.integers(1, n + 1)))
+        else:  # a suffix of the common stamps
+            times = common[rng.integers(0, n) :]
+        trs.append(Track(id=i, times=times, positions=np.cumsum(rng.normal(0, 0.2, (times.size, 2)), axis=0)))
+    now = max(float(t.times[-1]) for t in trs) + 0.1
+    out = pred.predict(trs, 8, 0.15, now=now)
+    for row, tr in enumerate(trs):
+        p, v, (a, b, c), t_last = pred._filter_axis(tr)
+        t = np.arange(1, 9) * 0.15 + (now - t_last)
+        np.testing.assert_allclose(out.mean[row], p[None] + t[:, None] * v[None], rtol=1e-9, atol=1e-9)
+        var = a + 2 * t * b + t * t * c + pred.accel_noise * t**3 / 3
+        np.testing.assert_allclose(out.cov[row, :, 0, 0], var, rtol=1e-9)
+        np.testing.assert_allclose(out.cov[row, :, 1, 1], var, rtol=1e-9)
+        assert np.all(out.cov[row, :, 0, 1] == 0)

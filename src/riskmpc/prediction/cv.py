@@ -107,23 +107,59 @@ class ConstantVelocityPredictor:
             cov[np.ix_(idx, idx)] = [[a, b], [b, c]]
         return np.concatenate([p, v]), cov, t_last
 
+    def _weights(self, times: FloatArray) -> tuple[FloatArray, FloatArray, tuple[float, float, float]]:
+        """The filter of ``_filter_axis`` as linear weights on the observed positions: for any positions z
+        (n, 2) observed at ``times`` (n,), the filtered position is w_p @ z and the velocity w_v @ z (the
+        gains depend on the time gaps only, so tracks observed at the same time stamps share them). Same
+        recursion and arithmetic order as ``_filter_axis``, on weight vectors instead of positions."""
+        n = times.size
+        r = self.position_noise**2
+        q = self.accel_noise
+        wp = [0.0] * n
+        wv = [0.0] * n
+        wp[0] = 1.0
+        a, b, c = r, 0.0, self.initial_speed_std**2
+        for k in range(1, n):
+            h = float(times[k] - times[k - 1])
+            pred = [wp[i] + h * wv[i] for i in range(k)]  # p + h v (weights on z_0..z_{k-1})
+            a, b, c = a + 2 * h * b + h * h * c + q * h**3 / 3, b + h * c + q * h * h / 2, c + q * h
+            s_ = a + r
+            ka, kb = a / s_, b / s_
+            # innov = z_k - pred; p = pred + ka innov; v = v + kb innov
+            wp = [pred[i] - ka * pred[i] for i in range(k)] + [ka] + [0.0] * (n - k - 1)
+            wv = [wv[i] - kb * pred[i] for i in range(k)] + [kb] + [0.0] * (n - k - 1)
+            a, b, c = (1 - ka) * a, (1 - ka) * b, c - kb * b
+        return np.array(wp), np.array(wv), (a, b, c)
+
     def predict(self, tracks: Sequence[Track], horizon: int, dt: float, now: float | None = None) -> Prediction:
         """Means and covariances at now + i dt, i = 1..horizon. Propagating (9) with Q_eta step by step equals
-        the closed form P(t) = F(t) P F(t)^T + Q(t) of the continuous white-acceleration model, used here."""
+        the closed form P(t) = F(t) P F(t)^T + Q(t) of the continuous white-acceleration model, used here.
+
+        Tracks observed at the same time stamps (the usual case: one sensor) are filtered together: their
+        filter gains are computed once (``_weights``) and applied to all of them in one product."""
         _check_args(horizon, dt)
         j = len(tracks)
         mean = np.empty((j, horizon, 2))
         cov = np.zeros((j, horizon, 2, 2))
         steps = np.arange(1, horizon + 1) * dt
         q = self.accel_noise
-        for row, track in enumerate(tracks):
-            p, v, (a, b, c), t_last = self._filter_axis(track)
+        groups: dict[bytes, list[int]] = {}
+        windows = [t.times[-self.max_history :] for t in tracks]
+        for row, times in enumerate(windows):
+            groups.setdefault(times.tobytes(), []).append(row)
+        for rows in groups.values():
+            times = windows[rows[0]]
+            wp, wv, (a, b, c) = self._weights(times)
+            z = np.stack([tracks[i].positions[-self.max_history :] for i in rows]).astype(float)  # (G, n, 2)
+            p = np.einsum("k,gkd->gd", wp, z)
+            v = np.einsum("k,gkd->gd", wv, z)
+            t_last = float(times[-1])
             gap = 0.0 if now is None else max(0.0, float(now) - t_last)  # a stale track is extrapolated first
             t = steps + gap
-            mean[row] = p[None, :] + t[:, None] * v[None, :]
+            mean[rows] = p[:, None, :] + t[None, :, None] * v[:, None, :]
             var = a + 2 * t * b + t * t * c + q * t**3 / 3
-            cov[row, :, 0, 0] = var
-            cov[row, :, 1, 1] = var
+            cov[rows, :, 0, 0] = var[None, :]
+            cov[rows, :, 1, 1] = var[None, :]
         return Prediction(
             mean=mean,
             cov=cov,
