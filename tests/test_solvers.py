@@ -85,6 +85,14 @@ def test_clip_controls_always_within_limits(seed, v0, w0):
     _check_limits(cfg, x0, uc, xs)
 
 
+def test_slot_capacity_levels():
+    from riskmpc.planning.solvers import slot_capacity
+
+    assert [slot_capacity(j) for j in (0, 1, 2, 3, 5, 8, 9, 12, 13, 16, 17, 24, 25, 33, 49)] == [
+        1, 1, 2, 4, 8, 8, 12, 12, 16, 16, 24, 24, 32, 48, 64]
+    assert all(slot_capacity(j) >= j for j in range(200))
+
+
 def test_ipopt_builds_once_and_grows_capacity():
     cfg, data = problem(obstacles=2, seed=0)
     s = IpoptSolver(cfg, obstacle_capacity=4)
@@ -93,7 +101,7 @@ def test_ipopt_builds_once_and_grows_capacity():
     assert s.builds == 1
     _, big = problem(obstacles=9, seed=0)
     s.solve(big, cold_guess(big, cfg))
-    assert s.builds == 2 and s._obstacle_capacity == 16
+    assert s.builds == 2 and s._obstacle_capacity == 12
 
 
 @pytest.mark.parametrize("solver_type", ["ipopt", "fatrop"])
@@ -151,3 +159,16 @@ def test_far_obstacles_leave_the_nlp_when_the_risk_is_truncated():
     # under the paper's unbounded (23) every obstacle keeps its slot
     cfg0 = planner_config({"solver": {"codegen": False}})
     assert len(IpoptSolver(cfg0).risk_obstacles(many)) == 13
+
+
+def test_costs_and_risk_share_their_sums_with_evaluate_costs_and_aggregate_risk():
+    from riskmpc.planning.problem import aggregate_risk, costs_and_risk
+
+    cfg, data = problem(planner_config(weights={"map": 0.7}), obstacles=3, static=2, seed=3)
+    rng = np.random.default_rng(3)
+    states, controls = _cell_centre_trajectory(cfg, data, rng)
+    terms, risk = costs_and_risk(states[None], controls[None], data, cfg)
+    ref = evaluate_costs(states[None], controls[None], data, cfg)
+    assert set(terms) == set(ref) and all(np.array_equal(terms[k], ref[k]) for k in ref)
+    np.testing.assert_allclose(risk, aggregate_risk(states[None], data, cfg), rtol=1e-12)
+    assert risk.shape == (1, cfg.prediction_horizon) and np.all(risk > 0)

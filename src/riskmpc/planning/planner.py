@@ -21,7 +21,7 @@ import numpy as np
 
 from riskmpc.config import PlannerConfig
 from riskmpc.mapping.occupancy import OccupancyGridMap
-from riskmpc.planning.problem import ProblemData, aggregate_risk, evaluate_costs
+from riskmpc.planning.problem import ProblemData, costs_and_risk
 from riskmpc.planning.solvers import (
     Guess,
     SolveOutput,
@@ -274,8 +274,9 @@ class Planner:
                 status = PlanStatus.RELAXED
             self._prev = out
 
-        terms = {k: float(v[0]) for k, v in evaluate_costs(states[None], controls[None], data, cfg).items()}
-        risk_steps = aggregate_risk(states[None], data, cfg)[0]
+        costs, risk = costs_and_risk(states[None], controls[None], data, cfg)
+        terms = {k: float(v[0]) for k, v in costs.items()}
+        risk_steps = risk[0]
         u0 = controls[0]
         self._u_prev = u0.copy()
         total_ms = (time.perf_counter() - t_start) * 1e3

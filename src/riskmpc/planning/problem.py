@@ -22,6 +22,8 @@ __all__ = [
     "COST_TERMS",
     "MapRiskTable",
     "ProblemData",
+    "aggregate_risk",
+    "costs_and_risk",
     "evaluate_costs",
     "map_gaussian_nodes",
     "map_risk_exact",
@@ -261,13 +263,26 @@ def evaluate_costs(
     cfg: PlannerConfig,
     map_table: MapRiskTable | None = None,
 ) -> dict[str, FloatArray]:
+    """The exact per-term costs of ``costs_and_risk`` (see there), without the per-step risk."""
+    return costs_and_risk(states, controls, data, cfg, map_table)[0]
+
+
+def costs_and_risk(
+    states: FloatArray,
+    controls: FloatArray,
+    data: ProblemData,
+    cfg: PlannerConfig,
+    map_table: MapRiskTable | None = None,
+) -> tuple[dict[str, FloatArray], FloatArray]:
     """Exact per-term costs of (26)-(27) for a batch: states (B, N+1, 5), controls (B, N, 2) -> name -> (B,).
 
     tracking  = sum_{i=1..N} e_i^T Q e_i (7); control = sum_{i=0..N-1} u_i^T R u_i;
     smoothness = sum_i Delta u_i^T S Delta u_i with Delta u_0 = u_0 - u_{k-1}; terminal = e_N^T P e_N;
     risk = w_r sum_i sum_j C^(j)_{k+i} (23)-(25); map = w_r rho sum_i R_k(c(p_i)) (27);
     safety = sum_i (slack_weight s_i + static_slack_weight s'_i), the exact penalty of the safety constraints
-    (29)/(30), s_i over the moving obstacles and s'_i over the static points."""
+    (29)/(30), s_i over the moving obstacles and s'_i over the static points.
+
+    Also returns C^risk_{k+i} of (27) per step, (B, N), as ``aggregate_risk`` (its two sums are shared)."""
     w = cfg.weights
     q = np.asarray(w.Q)
     p_term = np.asarray(w.P)
@@ -280,17 +295,19 @@ def evaluate_costs(
     r_w = np.asarray(w.R)
     s_w = np.asarray(w.S)
     du = np.diff(np.concatenate([np.broadcast_to(data.u_prev, controls[:, :1].shape), controls], axis=1), axis=1)
+    obstacles = obstacle_risk_exact(states, data, cfg)  # (B, N)
+    cells = (map_table or _direct(data, cfg))(x[..., 0], x[..., 1])  # (B, N)
     out = {
         "tracking": stage.sum(axis=1),
         "control": (controls**2 @ r_w).sum(axis=1),
         "smoothness": (du**2 @ s_w).sum(axis=1),
         "terminal": terminal,
-        "risk": w.risk * obstacle_risk_exact(states, data, cfg).sum(axis=1),
-        "map": w.risk * w.map * (map_table or _direct(data, cfg))(x[..., 0], x[..., 1]).sum(axis=1),
+        "risk": w.risk * obstacles.sum(axis=1),
+        "map": w.risk * w.map * cells.sum(axis=1),
         "safety": (np.array([cfg.risk.slack_weight, cfg.risk.static_slack_weight])
                    * safety_violation(states, data, cfg, split=True).sum(axis=1)).sum(axis=1),
     }
-    return out
+    return out, obstacles + w.map * cells
 
 
 def _direct(data: ProblemData, cfg: PlannerConfig) -> Any:

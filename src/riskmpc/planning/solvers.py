@@ -97,6 +97,16 @@ _FAR = 1.0e3  # m: where unused obstacle and static-point slots sit
 _CONS = 8  # parameters per safety-constraint slot
 
 
+def slot_capacity(count: int) -> int:
+    """The risk-slot capacity of an NLP that must hold ``count`` obstacles: the next of 1, 2, 4, 8, 12, 16, 24,
+    32, 48, ... (2^k and 1.5 2^k). Masked slots cost as much as used ones in every Hessian, so the levels are
+    finer than powers of two (10 obstacles: 12 slots, not 16), and few (each is an NLP to build and compile)."""
+    if count <= 1:
+        return 1
+    p = 1 << (count - 1).bit_length()
+    return p * 3 // 4 if p >= 16 and count <= p * 3 // 4 else p
+
+
 def iteration_levels(max_iter: int) -> list[int]:
     """The iteration limits a time budget may impose, highest first: max_iter, max_iter / 2, ... down to 3."""
     levels = [int(max_iter)]
@@ -827,7 +837,7 @@ class _GradientSolver:
         m = data.num_static
         j = data.num_obstacles if risk_count is None else int(risk_count)
         if j > self._obstacle_capacity:
-            self._obstacle_capacity = 1 << (j - 1).bit_length()
+            self._obstacle_capacity = slot_capacity(j)
         if m > self._static_capacity:
             self._static_capacity = m
         jc = self._obstacle_capacity
