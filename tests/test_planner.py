@@ -1,5 +1,6 @@
 """The public planner API, its failure handling and bad input."""
 
+import dataclasses
 import subprocess
 import sys
 
@@ -46,6 +47,30 @@ def test_public_api_as_documented(planner):
     assert result.prediction.ids == (7,)
     assert {"predict_ms", "map_ms", "solve_ms", "total_ms"} <= set(result.diagnostics)
     assert set(result.cost_terms) == {"tracking", "control", "smoothness", "terminal", "risk", "map", "safety"}
+
+
+def test_cost_report_is_evaluated_when_read_and_equals_the_exact_costs(planner, monkeypatch):
+    """``cost_terms`` and the ``risk`` diagnostics are computed on first read (not inside ``plan``), once,
+    and equal ``evaluate_costs`` / ``aggregate_risk`` of the returned plan."""
+    import riskmpc.planning.planner as pl
+    from riskmpc.planning.problem import aggregate_risk, evaluate_costs
+
+    calls = []
+    real = pl.costs_and_risk
+    monkeypatch.setattr(pl, "costs_and_risk", lambda *a, **k: calls.append(1) or real(*a, **k))
+    planner.reset()
+    obs = _obs(tracks=[_track(7, 8, 0.0)])
+    r = planner.plan(obs)
+    assert calls == []
+    data = dataclasses.replace(planner._problem(obs, r.prediction), u_prev=np.zeros(2))  # u_prev before the step
+    exact = evaluate_costs(r.states[None], r.controls[None], data, planner.cfg)
+    assert dict(r.cost_terms) == pytest.approx({k: float(v[0]) for k, v in exact.items()})
+    risk = aggregate_risk(r.states[None], data, planner.cfg)[0]
+    np.testing.assert_allclose(r.diagnostics["risk_per_step"], risk)
+    assert r.diagnostics["risk"] == pytest.approx(risk[0])
+    assert {"risk", "risk_per_step", "total_ms"} <= set(r.diagnostics)
+    assert len(r.diagnostics) == len(list(r.diagnostics))
+    assert calls == [1]
 
 
 def test_tracks_of_any_length_appear_and_disappear(planner):

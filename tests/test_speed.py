@@ -232,7 +232,7 @@ def test_bench_speed_json_structure(tmp_path, capsys):
     assert [c["obstacles"] for c in cases] == [1, 3]
     for c in cases:
         assert c["solver"] == "sampling" and c["predictor"] == "cv"
-        for key in ("total_ms", "predict_ms", "map_ms", "solve_ms", "do_mpc_ms"):
+        for key in ("total_ms", "predict_ms", "map_ms", "solve_ms", "report_ms", "do_mpc_ms"):
             assert set(c[key]) == {"p50", "p90", "p99", "max"}, key
             assert all(v is not None and v >= 0 for v in c[key].values())
             assert c[key]["p50"] <= c[key]["p90"] <= c[key]["p99"] <= c[key]["max"]
@@ -250,6 +250,19 @@ def test_bench_speed_rejects_bad_arguments():
     sc = speed_scenario(4, steps=5, solver="fatrop")
     assert len(sc.world.moving_obstacles) == 4 and sc.planner.solver.type == "fatrop"
     assert sc.world.sensor.track_range > 20.0  # every walker is tracked
+    assert sc.planner.risk.influence_distance is None  # the paper's planner
+    with pytest.raises(ValueError, match="profile"):
+        speed_scenario(3, profile="fast")
+    with pytest.raises(ValueError, match="max_solve_ms"):
+        speed_scenario(3, max_solve_ms=0.0)
+    from riskmpc.bench.suites import load_suite
+
+    bench = speed_scenario(4, steps=5, solver="fatrop", profile="benchmark", max_solve_ms=5.0)
+    prof = load_suite("paper").scenario["planner"]
+    assert bench.planner.risk.influence_distance == prof["risk"]["influence_distance"]
+    assert bench.planner.weights.map == prof["weights"]["map"]
+    assert bench.planner.solver.type == "fatrop" and bench.planner.solver.max_solve_ms == 5.0
+    assert bench.world == sc.world.model_copy(update={"moving_obstacles": bench.world.moving_obstacles})
 
 
 @pytest.mark.slow

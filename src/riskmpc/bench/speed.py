@@ -9,7 +9,10 @@ walkers (random start, heading and speed 0.3-0.8 m/s, reflecting border, all of 
 * ``predict_ms``: the obstacle prediction (10)-(14);
 * ``map_ms``: the occupancy update (15) from the scan and the problem data (static points, risk inputs);
 * ``solve_ms``: the MPC solve(s) (26)-(33), including a retry from a reset warm start;
-* ``total_ms``: the whole ``plan`` call (the above plus the cost report of the applied plan).
+* ``total_ms``: the whole ``plan`` call (the above plus building the result);
+* ``report_ms``: reading the plan's exact cost report afterwards (``PlanResult.cost_terms`` and the
+  ``risk`` diagnostics are evaluated when first read, so a robot that only applies the control skips it;
+  measured here, outside ``total_ms``, because the simulator's episode log reads it every step).
 
 In the same process, on the same problem at the same step (the planner's state, prediction and static
 points), the do-mpc reference (``riskmpc.bench.do_mpc_reference``) runs ``make_step``; its time is
@@ -42,6 +45,7 @@ from riskmpc.metrics import percentiles
 __all__ = ["add_bench_speed_parser", "bench_speed", "format_table", "plot_speed", "run_case", "speed_scenario"]
 
 PARTS = ("total_ms", "predict_ms", "map_ms", "solve_ms")
+PROFILES = ("paper", "benchmark")
 
 
 def limit_threads(threads: int) -> dict[str, Any]:
@@ -85,9 +89,20 @@ def speed_scenario(
     model: str | None = None,
     base: str = "paper",
     codegen: bool = True,
+    profile: str = "paper",
+    max_solve_ms: float | None = None,
 ) -> ScenarioConfig:
     """The benchmark world: ``base`` with its moving obstacles replaced by ``obstacles`` constant-velocity
-    walkers drawn from ``numpy.random.default_rng([seed, obstacles])``, every walker tracked."""
+    walkers drawn from ``numpy.random.default_rng([seed, obstacles])``, every walker tracked.
+
+    ``profile``: "paper" keeps the planner of ``base`` (the paper's risk (23), positive at any distance, so
+    every obstacle is in the NLP); "benchmark" applies the planner profile of the quality benchmarks (the
+    ``[scenario.planner]`` block of the built-in suites: truncated risk, so that obstacles out of reach
+    leave the NLP). ``max_solve_ms``: the solver's time budget (default: that of the planner)."""
+    if profile not in PROFILES:
+        raise ValueError(f"profile must be one of {', '.join(PROFILES)}, got {profile!r}")
+    if max_solve_ms is not None and not (math.isfinite(max_solve_ms) and max_solve_ms > 0):
+        raise ValueError(f"max_solve_ms must be a positive number of milliseconds, got {max_solve_ms!r}")
     if isinstance(obstacles, bool) or not isinstance(obstacles, int) or obstacles < 0:
         raise ValueError(f"obstacles must be a non-negative integer, got {obstacles!r}")
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 2:
@@ -121,6 +136,12 @@ def speed_scenario(
         "world": {"moving_obstacles": movers, "sensor": {"track_range": 2.0 * math.hypot(lx, ly)}},
         "planner": {"solver": {"type": solver, "codegen": codegen}, "predictor": predictor_over},
     }
+    if profile == "benchmark":
+        from riskmpc.bench.suites import _merge, load_suite
+
+        overrides["planner"] = _merge(load_suite("paper").scenario.get("planner", {}), overrides["planner"])
+    if max_solve_ms is not None:
+        overrides["planner"]["solver"]["max_solve_ms"] = float(max_solve_ms)
     return load_config(base, overrides)
 
 
@@ -153,6 +174,7 @@ def run_case(scenario: ScenarioConfig, *, do_mpc: bool = True, progress: bool = 
     obs, _ = world.reset(seed=cfg.seed)
     times: dict[str, list[float]] = {k: [] for k in PARTS}
     ref_ms: list[float] = []
+    report_ms: list[float] = []
     iterations: list[float] = []
     statuses: Counter[str] = Counter()
     collisions = 0
@@ -163,6 +185,10 @@ def run_case(scenario: ScenarioConfig, *, do_mpc: bool = True, progress: bool = 
         d = result.diagnostics
         for k in PARTS:
             times[k].append(float(d[k]))
+        t0 = time.perf_counter()
+        dict(result.cost_terms)
+        d.get("risk")
+        report_ms.append((time.perf_counter() - t0) * 1e3)
         iterations.append(float(d.get("iterations", 0)))
         statuses[result.status.value] += 1
         if ref is not None:
@@ -178,9 +204,12 @@ def run_case(scenario: ScenarioConfig, *, do_mpc: bool = True, progress: bool = 
         "solver": cfg.planner.solver.type,
         "predictor": cfg.planner.predictor.type,
         "steps": cfg.steps,
+        "influence_distance": cfg.planner.risk.influence_distance,
+        "max_solve_ms": cfg.planner.solver.max_solve_ms,
     }
     for k in PARTS:
         case[k] = percentiles(times[k])
+    case["report_ms"] = percentiles(report_ms)
     case["do_mpc_ms"] = percentiles(ref_ms) if ref_ms else None
     p50_total = case["total_ms"]["p50"]
     case["do_mpc_ratio"] = (case["do_mpc_ms"]["p50"] / p50_total) if ref_ms and p50_total else None
@@ -212,6 +241,8 @@ def bench_speed(
     codegen: bool = True,
     threads: int | None = 1,
     progress: bool = False,
+    profile: str = "paper",
+    max_solve_ms: float | None = None,
 ) -> dict[str, Any]:
     """Every (solver, predictor, obstacle count) case; returns ``{"cases": [...], "meta": {...}}``.
     ``threads``: BLAS/torch threads for the run (``limit_threads``; None leaves them as they are)."""
@@ -228,6 +259,7 @@ def bench_speed(
         "steps": steps,
         "seed": seed,
         "codegen": codegen,
+        "profile": profile,
         "threads": limited,
     }
     t0 = time.perf_counter()
@@ -236,7 +268,7 @@ def bench_speed(
         for predictor in predictors:
             for n in obstacles:
                 sc = speed_scenario(n, steps=steps, seed=seed, solver=solver, predictor=predictor, model=model,
-                                    codegen=codegen)
+                                    codegen=codegen, profile=profile, max_solve_ms=max_solve_ms)
                 cases.append(run_case(sc, do_mpc=do_mpc, progress=progress))
     meta["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     meta["wall_time_s"] = time.perf_counter() - t0
@@ -251,7 +283,8 @@ def format_table(result: dict[str, Any]) -> str:
         return " ".join(f"{(s[k] if s[k] is not None else float('nan')):6.2f}" for k in ("p50", "p90", "p99", "max"))
 
     head = (f"{'n':>3s} {'solver':9s} {'pred':6s} | {'total p50/p90/p99/max':27s} | {'predict':27s} | "
-            f"{'map':27s} | {'solve':27s} | {'do-mpc make_step':27s} | ratio total/solve  iters status")
+            f"{'map':27s} | {'solve':27s} | {'report (read after)':27s} | {'do-mpc make_step':27s} | "
+            f"ratio total/solve  iters status")
     lines = [head, "-" * len(head)]
     for c in result["cases"]:
         ratio = (f"{c['do_mpc_ratio']:5.1f}x {c['do_mpc_solve_ratio']:5.1f}x" if c.get("do_mpc_ratio")
@@ -259,7 +292,8 @@ def format_table(result: dict[str, Any]) -> str:
         status = ",".join(f"{k}:{v}" for k, v in sorted(c["status"].items()))
         lines.append(
             f"{c['obstacles']:3d} {c['solver']:9s} {c['predictor']:6s} | {cell(c['total_ms'])} | "
-            f"{cell(c['predict_ms'])} | {cell(c['map_ms'])} | {cell(c['solve_ms'])} | {cell(c.get('do_mpc_ms'))} | "
+            f"{cell(c['predict_ms'])} | {cell(c['map_ms'])} | {cell(c['solve_ms'])} | {cell(c.get('report_ms'))} | "
+            f"{cell(c.get('do_mpc_ms'))} | "
             f"{ratio}      {c['iterations_p50']:5.1f} {status}"
         )
     meta = result.get("meta", {})
@@ -333,7 +367,7 @@ def _cmd_bench_speed(args: argparse.Namespace) -> int:
         args.obstacles, args.solver, args.predictor, steps=args.steps, seed=args.seed,
         do_mpc=not args.no_do_mpc, model=args.model, codegen=not args.no_codegen,
         threads=args.threads if args.threads > 0 else None,
-        progress=not (args.quiet or args.json),
+        progress=not (args.quiet or args.json), profile=args.profile, max_solve_ms=args.max_solve_ms,
     )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -367,6 +401,11 @@ def add_bench_speed_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--model", help="checkpoint for --predictor neural (default: the shipped planner model)")
     p.add_argument("--steps", type=int, default=100, help="planning steps per case (default 100)")
     p.add_argument("--seed", type=int, default=0, help="seed of the obstacle layout and the world (default 0)")
+    p.add_argument("--profile", choices=PROFILES, default="paper",
+                   help="planner settings: the paper scenario's (default) or the quality benchmarks' profile "
+                        "(truncated risk: obstacles out of reach leave the NLP)")
+    p.add_argument("--max-solve-ms", type=float, default=None,
+                   help="solver time budget per step in ms (default: the planner's, 250)")
     p.add_argument("--no-do-mpc", action="store_true", help="skip the do-mpc reference")
     p.add_argument("--threads", type=int, default=1,
                    help="BLAS/torch threads during the run (default 1; 0 leaves the libraries' defaults)")

@@ -14,14 +14,14 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
 from riskmpc.config import PlannerConfig
 from riskmpc.mapping.occupancy import OccupancyGridMap
-from riskmpc.planning.problem import ProblemData, costs_and_risk
+from riskmpc.planning.problem import COST_TERMS, ProblemData, costs_and_risk
 from riskmpc.planning.solvers import (
     Guess,
     SolveOutput,
@@ -51,6 +51,67 @@ __all__ = ["Planner", "PlanningError", "make_predictor", "perceived_static_point
 
 class PlanningError(RuntimeError):
     """Raised in strict mode when no valid plan could be found."""
+
+
+class _Report:
+    """The exact cost report of a plan (the terms of (26)-(27) and C^risk per step), computed once, when
+    first read: a robot that only applies the control does not pay for it (about 0.3 ms a step)."""
+
+    def __init__(self, states: FloatArray, controls: FloatArray, data: ProblemData, cfg: PlannerConfig) -> None:
+        self._args: tuple[FloatArray, FloatArray, ProblemData, PlannerConfig] | None = (states, controls, data, cfg)
+        self._terms: dict[str, float] = {}
+        self._risk = np.zeros(0)
+
+    def get(self) -> tuple[dict[str, float], FloatArray]:
+        if self._args is not None:
+            states, controls, data, cfg = self._args
+            costs, risk = costs_and_risk(states[None], controls[None], data, cfg)
+            self._terms = {k: float(v[0]) for k, v in costs.items()}
+            self._risk = risk[0]
+            self._args = None
+        return self._terms, self._risk
+
+
+class CostTerms(Mapping[str, float]):
+    """``PlanResult.cost_terms`` of the planner: name -> exact cost of the plan, evaluated when first read."""
+
+    def __init__(self, report: _Report) -> None:
+        self._report = report
+
+    def __getitem__(self, key: str) -> float:
+        return self._report.get()[0][key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(COST_TERMS)
+
+    def __len__(self) -> int:
+        return len(COST_TERMS)
+
+
+class Diagnostics(Mapping[str, Any]):
+    """``PlanResult.diagnostics`` of the planner: timings, attempts, ... and the lazily evaluated ``risk``
+    (C^risk of the first planned step) and ``risk_per_step`` of the cost report."""
+
+    _LAZY = ("risk", "risk_per_step")
+
+    def __init__(self, values: dict[str, Any], report: _Report) -> None:
+        self._values = values
+        self._report = report
+
+    def __getitem__(self, key: str) -> Any:
+        if key in self._LAZY:
+            risk = self._report.get()[1]
+            if key == "risk_per_step":
+                return risk
+            return float(risk[0]) if risk.size else 0.0
+        return self._values[key]
+
+    def __iter__(self) -> Iterator[str]:
+        yield from self._values
+        yield from self._LAZY
+
+    def __len__(self) -> int:
+        return len(self._values) + len(self._LAZY)
 
 
 def make_predictor(cfg: PlannerConfig) -> Predictor:
@@ -274,9 +335,7 @@ class Planner:
                 status = PlanStatus.RELAXED
             self._prev = out
 
-        costs, risk = costs_and_risk(states[None], controls[None], data, cfg)
-        terms = {k: float(v[0]) for k, v in costs.items()}
-        risk_steps = risk[0]
+        report = _Report(states, controls, data, cfg)
         u0 = controls[0]
         self._u_prev = u0.copy()
         total_ms = (time.perf_counter() - t_start) * 1e3
@@ -287,8 +346,6 @@ class Planner:
             "total_ms": total_ms,
             "attempts": attempts,
             "iterations": sum(a["iterations"] for a in attempts),
-            "risk": float(risk_steps[0]) if risk_steps.size else 0.0,
-            "risk_per_step": risk_steps,
             "max_slack": 0.0 if out is None else out.max_slack,
             "psi_ref": data.psi_ref,
             "static_points": data.static_xy,
@@ -301,6 +358,6 @@ class Planner:
             states=states,
             controls=controls,
             prediction=prediction,
-            cost_terms=terms,
-            diagnostics=diagnostics,
+            cost_terms=CostTerms(report),
+            diagnostics=Diagnostics(diagnostics, report),
         )
