@@ -357,6 +357,30 @@ def test_predictor_neighbours_follow_tracks() -> None:
     np.testing.assert_allclose(nb[0, 1, 0], nb[0, 1, 1])  # a one-point track has no displacement
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 5))
+def test_tracks_with_shared_stamps_interpolate_like_np_interp(seed: int, tracks: int) -> None:
+    """``_interp_groups`` (one interpolation per group of tracks with the same stamps) equals np.interp of
+    every track alone, inside, at and beyond the ends of the tracks."""
+    from riskmpc.prediction.neural.predictor import _interp_groups
+
+    rng = np.random.default_rng(seed)
+    common = np.cumsum(rng.uniform(0.05, 0.5, rng.integers(1, 12)))
+    trs = []
+    for i in range(tracks):
+        times = common if rng.random() < 0.6 else np.cumsum(rng.uniform(0.05, 0.5, rng.integers(1, 12)))
+        trs.append(Track(id=i, times=times, positions=rng.normal(0.0, 2.0, (times.size, 2))))
+    query = np.sort(rng.uniform(-0.5, 6.0, 7))
+    seen = []
+    for idx, values in _interp_groups(trs, lambda t: query):
+        for g, i in enumerate(idx):
+            tr = trs[int(i)]
+            ref = np.column_stack([np.interp(query, tr.times, tr.positions[:, d]) for d in (0, 1)])
+            np.testing.assert_allclose(values[g], ref, rtol=1e-12, atol=1e-12)
+            seen.append(int(i))
+    assert sorted(seen) == list(range(tracks))
+
+
 def test_predictor_matches_training_windows() -> None:
     """Tracks of everyone in view give the same means as the training windows (history and neighbours)."""
     rec = _curvy_recordings(1, 5)[0]

@@ -7,7 +7,9 @@ between planning steps is an NLP parameter, so the NLP is built once per *layout
 constraint slots). Cost terms are the smooth forms of ``riskmpc.planning.risk``:
 
 * tracking, control, smoothness and terminal terms of (26) with Q, R, S, P; the state carries the previous
-  control, so that Delta u_i = u_i - u_{i-1} is a per-stage term, and the per-step safety slack S_i;
+  control, so that Delta u_i = u_i - u_{i-1} is a per-stage term; the safety slacks of step i are controls
+  of stage i (those of step N reach x_N through the dynamics of stage N - 1, which has no controls after
+  it), so stages carry 7 states and 4 controls instead of 9 + 4 with the slacks as states;
 * collision risk w_r sum_j C^(j)_{k+i} (21)-(25) of *every* predicted obstacle (unused slots masked);
 * the map term w_r rho R_k(p_i) of (27): R = alpha p + beta D + gamma U (16)-(18) is tabulated on the nodes
   of a window around the robot holding every position reachable within the horizon (``ReachWindow``:
@@ -47,6 +49,7 @@ planner decides what to do).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import os
@@ -440,13 +443,52 @@ class _Layout:
     nodes: int
     ns: int
 
-    @property
-    def nxs(self) -> int:  # [X, Y, psi, v, w, v_cmd_prev, w_cmd_prev, (S_moving, S_static)]
-        return 7 + self.ns
+    def nx(self, k: int) -> int:
+        """States of stage k: [X, Y, psi, v, w, v_cmd_prev, w_cmd_prev] (+ the slacks of step N at k = N)."""
+        return 7 + (self.ns if k == self.n else 0)
 
-    @property
-    def nus(self) -> int:  # [v_cmd, w_cmd, (S_moving, S_static of the next stage)]
-        return 2 + self.ns
+    def nu(self, k: int) -> int:
+        """Controls of stage k < N: [v_cmd, w_cmd] (+ the slacks of step k for k >= 1, + those of step N at
+        k = N - 1, which reach x_N through the dynamics: stage N has no controls)."""
+        return 2 + (self.ns if k >= 1 else 0) + (self.ns if k == self.n - 1 else 0)
+
+
+@dataclass(frozen=True)
+class _Index:
+    """Positions in the decision vector z = [x_0, u_0, ..., x_N] of one layout: states (N+1, 7), controls
+    (N, 2), slacks of steps 1..N (N, ns), the same slacks where they are controls with their bound S >= 0
+    (step N: the last controls of stage N - 1, equal to x_N's by the dynamics); nz entries in all."""
+
+    x: np.ndarray
+    u: np.ndarray
+    s: np.ndarray
+    bounded: np.ndarray
+    nz: int
+
+
+@functools.lru_cache(maxsize=64)
+def _index(lay: _Layout) -> _Index:
+    n, ns = lay.n, lay.ns
+    x = np.zeros((n + 1, 7), dtype=int)
+    u = np.zeros((n, 2), dtype=int)
+    sl = np.zeros((n, ns), dtype=int)
+    o = 0
+    for k in range(n + 1):
+        x[k] = o + np.arange(7)
+        if k == n:
+            if ns:
+                sl[n - 1] = o + 7 + np.arange(ns)
+            o += lay.nx(k)
+            break
+        o += lay.nx(k)
+        u[k] = o + np.arange(2)
+        if k >= 1 and ns:
+            sl[k - 1] = o + 2 + np.arange(ns)
+        o += lay.nu(k)
+    bounded = sl.copy()
+    if ns:
+        bounded[n - 1] = u[n - 1, 0] + lay.nu(n - 1) - ns + np.arange(ns)
+    return _Index(x, u, sl, bounded, o)
 
 
 class _StageNlp:
@@ -458,11 +500,15 @@ class _StageNlp:
         self.cfg, self.lay, self.plugin, self.window = cfg, lay, plugin, window
         r, w = cfg.risk, cfg.weights
         n, nc, ns = lay.n, lay.nc, lay.ns
-        nxs, nus = lay.nxs, lay.nus
         ops = rk.CasadiOps
         kappa = rk.chance_quantile(r.chance_epsilon)
-        X = [ca.SX.sym(f"x{k}", nxs) for k in range(n + 1)]
-        U = [ca.SX.sym(f"u{k}", nus) for k in range(n)]
+        X = [ca.SX.sym(f"x{k}", lay.nx(k)) for k in range(n + 1)]
+        U = [ca.SX.sym(f"u{k}", lay.nu(k)) for k in range(n)]
+
+        def slacks(i: int) -> tuple[Any, Any]:
+            """(S_moving, S_static) of step i = 1..N: controls of stage i, or the last states at i = N."""
+            return (X[n][7], X[n][8]) if i == n else (U[i][2], U[i][3])
+
         goal = ca.SX.sym("goal", 3)  # X_ref, Y_ref, psi_ref
         risk_p = ca.SX.sym("risk", 5 * lay.jc, n)  # per slot: mx, my, sqrt_lambda, d_safe, mask
         # per slot: mx, my, cov_a, cov_b, cov_d, sqrt_lambda, d_safe, static flag
@@ -518,7 +564,8 @@ class _StageNlp:
             the slot's flag; also the exact penalty of the diagnostics."""
             nonlocal safety
             xk = X[k]
-            px, py, s_mov, s_st = xk[0], xk[1], xk[7], xk[8]
+            px, py = xk[0], xk[1]
+            s_mov, s_st = slacks(k)
             # a static point is a slot with zero covariance and flag 1 (see parameters())
             cp = cons_p[:, k - 1]
             mv = margin_fun(px, py, cp)
@@ -545,9 +592,9 @@ class _StageNlp:
                 xk[4] + dt * (-xk[4] + uk[1]) / tw,
                 uk[0],
                 uk[1],
-            ] + ([uk[2], uk[3]] if ns else [])
+            ] + ([uk[lay.nu(k) - 2], uk[lay.nu(k) - 1]] if ns and k == n - 1 else [])
             start = len(g)
-            for i in range(nxs):
+            for i in range(lay.nx(k + 1)):
                 add(X[k + 1][i] - nxt[i], 0.0, 0.0)
             rows["dyn"].append((start, len(g)))
             start_path = len(g)
@@ -575,8 +622,9 @@ class _StageNlp:
             terms["risk"] += w.risk * risk_fun(xn[0], xn[1], risk_p[:, k])
             terms["map"] += w.risk * w.map * interp(ca.vertcat(xn[0] - wpos[0], xn[1] - wpos[1]), table)
             if ns:
-                slack_sum += xn[7]
-                static_slack_sum += xn[8]
+                s_mov, s_st = slacks(k + 1)
+                slack_sum += s_mov
+                static_slack_sum += s_st
         start_path = len(g)
         if ns:
             safety_rows(n)
@@ -592,15 +640,15 @@ class _StageNlp:
         self.ng_total = int(gg.shape[0])
         self.lbg, self.ubg = np.array(lbg), np.array(ubg)
         self.rows = rows
-        self.stride = nxs + nus
+        idx = _index(lay)
+        assert idx.nz == self.nz
         lbx = np.full(self.nz, -np.inf)
         ubx = np.full(self.nz, np.inf)
-        for k in range(n):
-            o = k * self.stride + nxs
-            lbx[o : o + 2] = (cfg.v_min, -cfg.w_max)
-            ubx[o : o + 2] = (cfg.v_max, cfg.w_max)
-            if ns:
-                lbx[o + 2 : o + 2 + ns] = 0.0
+        lbx[idx.u[:, 0]], ubx[idx.u[:, 0]] = cfg.v_min, cfg.v_max
+        lbx[idx.u[:, 1]], ubx[idx.u[:, 1]] = -cfg.w_max, cfg.w_max
+        for k in range(n):  # every slack in the controls (own step and, at N - 1, step N) is >= 0
+            o = int(idx.u[k, 0])
+            lbx[o + 2 : o + lay.nu(k)] = 0.0
         self.lbx, self.ubx = lbx, ubx
         self.cost_fun = ca.Function("costs", [z, params], [ca.vertcat(*terms.values(), safety)])
         nlp = {"x": z, "p": params, "f": total, "g": gg}
@@ -637,8 +685,8 @@ class _StageNlp:
             opts = {
                 "structure_detection": "manual",
                 "N": n,
-                "nx": [nxs] * (n + 1),
-                "nu": [nus] * n + [0],
+                "nx": [lay.nx(k) for k in range(n + 1)],
+                "nu": [lay.nu(k) for k in range(n)] + [0],
                 "ng": ng,
                 "equality": eq,
                 "fatrop": fatrop_opts,
@@ -981,28 +1029,27 @@ class _GradientSolver:
              slack: FloatArray | None = None) -> FloatArray:
         """Decision vector [x_0, u_0, ..., x_N] from states (N+1, 5), controls (N, 2), slacks (N, 2) of steps 1..N
         (moving obstacles, static points)."""
-        n, nxs, nus = lay.n, lay.nxs, lay.nus
-        z = np.zeros((n + 1, nxs + nus))
-        z[:, 0:5] = states
-        z[0, 5:7] = data.u_prev
-        z[1:, 5:7] = controls
-        z[:n, nxs : nxs + 2] = controls
+        idx = _index(lay)
+        z = np.zeros(idx.nz)
+        z[idx.x[:, :5]] = states
+        z[idx.x[0, 5:7]] = data.u_prev
+        z[idx.x[1:, 5:7]] = controls
+        z[idx.u] = controls
         if lay.ns:
-            s = np.zeros((n, lay.ns)) if slack is None else np.asarray(slack, dtype=float).reshape(n, lay.ns)
-            z[1:, 7 : 7 + lay.ns] = s
-            z[:n, nxs + 2 : nxs + 2 + lay.ns] = s
-        return z.ravel()[: self._nlp_nz(lay)]
+            s = np.zeros((lay.n, lay.ns)) if slack is None else np.asarray(slack, dtype=float).reshape(lay.n, lay.ns)
+            z[idx.s] = s
+            z[idx.bounded] = s
+        return z
 
     @staticmethod
     def _nlp_nz(lay: _Layout) -> int:
-        return lay.n * (lay.nxs + lay.nus) + lay.nxs
+        return _index(lay).nz
 
     def unpack(self, lay: _Layout, z: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        n, nxs, nus = lay.n, lay.nxs, lay.nus
-        full = np.concatenate([z, np.zeros(nus)]).reshape(n + 1, nxs + nus)
-        states = full[:, 0:5].copy()
-        controls = full[:n, nxs : nxs + 2].copy()
-        slack = full[1:, 7 : 7 + lay.ns].copy() if lay.ns else np.zeros(0)
+        idx = _index(lay)
+        states = z[idx.x[:, :5]]
+        controls = z[idx.u]
+        slack = z[idx.s] if lay.ns else np.zeros(0)
         return states, controls, slack
 
     def shift_duals(self, nlp: _StageNlp, lam_g: FloatArray | None, lam_x: FloatArray | None) -> tuple[
@@ -1015,13 +1062,16 @@ class _GradientSolver:
         for fam in ("dyn", "acc", "hold", "safe"):
             blocks = nlp.rows[fam]
             for a, b in zip(blocks[:-1], blocks[1:], strict=False):
-                if a[1] - a[0] == b[1] - b[0]:
-                    g[a[0] : a[1]] = lam_g[b[0] : b[1]]
-        lay = nlp.lay
-        x = np.concatenate([lam_x, np.zeros(lay.nus)]).reshape(lay.n + 1, -1)
-        shifted = np.vstack([x[1:], x[-1:]])
-        shifted[0, : lay.nxs] = 0.0  # x_0 is fixed by its bounds
-        return g, shifted.ravel()[: nlp.nz]
+                m = min(a[1] - a[0], b[1] - b[0])  # the dynamics of stage N - 1 also carry step N's slacks
+                g[a[0] : a[0] + m] = lam_g[b[0] : b[0] + m]
+        idx = _index(nlp.lay)
+        x = np.zeros_like(lam_x)
+        for block in (idx.x, idx.u, idx.bounded):
+            if block.size:
+                x[block[:-1]] = lam_x[block[1:]]
+                x[block[-1]] = lam_x[block[-1]]
+        x[idx.x[0]] = 0.0  # x_0 is fixed by its bounds
+        return g, x
 
     # ------------------------------------------------------------------ diagnostics
     def symbolic_costs(
@@ -1053,9 +1103,9 @@ class _GradientSolver:
         a = nlp.args
         a["x0"][:] = self.pack(lay, data, guess.states, guess.controls, slack0)
         a["p"][:] = p
-        fixed = np.concatenate([data.x0, data.u_prev, [0.0] * lay.ns])
-        a["lbx"][: lay.nxs] = fixed
-        a["ubx"][: lay.nxs] = fixed
+        fixed = np.concatenate([data.x0, data.u_prev])
+        a["lbx"][:7] = fixed
+        a["ubx"][:7] = fixed
         lam_g0, lam_x0 = self.shift_duals(nlp, guess.lam_g, guess.lam_x)
         if lam_g0 is not None and lam_x0 is not None:
             a["lam_g0"][:] = lam_g0

@@ -26,7 +26,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -64,6 +64,36 @@ def _check_args(horizon: int, dt: float) -> None:
         raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
     if isinstance(dt, bool) or not isinstance(dt, int | float | np.number) or not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
+
+
+def _interp(times: FloatArray, positions: FloatArray, query: FloatArray) -> FloatArray:
+    """np.interp of every track of a group at the times ``query`` (Q,), clamped to [times[0], times[-1]]:
+    positions (G, T, 2) observed at ``times`` (T,) -> (G, Q, 2)."""
+    if times.size == 1:
+        return np.broadcast_to(positions[:, :1, :], (positions.shape[0], query.size, 2)).copy()
+    q = np.clip(query, times[0], times[-1])
+    j = np.clip(np.searchsorted(times, q, side="right") - 1, 0, times.size - 2)
+    w = ((q - times[j]) / (times[j + 1] - times[j]))[None, :, None]
+    lo = positions[:, j, :]
+    return lo + w * (positions[:, j + 1, :] - lo)
+
+
+def _interp_groups(
+    tracks: Sequence[Track], query: Callable[[FloatArray], FloatArray] | FloatArray
+) -> list[tuple[np.ndarray, FloatArray]]:
+    """Linear interpolation of the tracks at the times ``query`` (or ``query(times)`` of the group's stamps),
+    one computation per group of tracks with the same time stamps (one sensor observes them all at once):
+    [(indices into tracks, (G, Q, 2))]."""
+    groups: dict[bytes, list[int]] = {}
+    for i, tr in enumerate(tracks):
+        groups.setdefault(tr.times.tobytes(), []).append(i)
+    out = []
+    for idx in groups.values():
+        times = tracks[idx[0]].times
+        pos = np.stack([tracks[i].positions for i in idx])
+        q = query(times) if callable(query) else query
+        out.append((np.array(idx, dtype=int), _interp(times, pos, np.asarray(q, dtype=float))))
+    return out
 
 
 class NeuralPredictor:
@@ -126,20 +156,16 @@ class NeuralPredictor:
     # ------------------------------------------------------------------ prediction
     def histories(self, tracks: Sequence[Track]) -> tuple[FloatArray, np.ndarray]:
         """Histories (J, h, 2) resampled to the model's dt and ending at each track's last stamp, and a
-        boolean mask (J,) of the tracks long enough to fill one (other rows are NaN)."""
+        boolean mask (J,) of the tracks long enough to fill one (other rows are NaN). Tracks with the same
+        time stamps are interpolated together (``_interp_groups``)."""
         h, dtm = self.obs_length, self.model_dt
         span = (h - 1) * dtm
         out = np.full((len(tracks), h, 2), np.nan)
-        ok = np.zeros(len(tracks), dtype=bool)
+        ok = np.array([tr.times[-1] - tr.times[0] >= span - _SPAN_TOL * max(1.0, span) for tr in tracks], dtype=bool)
         offsets = dtm * np.arange(-(h - 1), 1)
-        for j, tr in enumerate(tracks):
-            t = tr.times
-            if t[-1] - t[0] < span - _SPAN_TOL * max(1.0, span):
-                continue
-            grid = np.clip(t[-1] + offsets, t[0], t[-1])
-            out[j, :, 0] = np.interp(grid, t, tr.positions[:, 0])
-            out[j, :, 1] = np.interp(grid, t, tr.positions[:, 1])
-            ok[j] = True
+        rows = np.flatnonzero(ok)
+        for group, values in _interp_groups([tracks[int(j)] for j in rows], lambda t: t[-1] + offsets):
+            out[rows[group]] = values
         return out, ok
 
     def neighbour_inputs(self, tracks: Sequence[Track], rows: np.ndarray) -> tuple[FloatArray, np.ndarray]:
@@ -162,14 +188,13 @@ class NeuralPredictor:
             avail = np.flatnonzero((firsts <= t + dtm) & (lasts >= t - dtm))
             cur = np.empty((avail.size, 2))
             prev = np.empty((avail.size, 2))
-            for a, i in enumerate(avail):
-                tr = tracks[int(i)]
-                cur[a] = [np.interp(t, tr.times, tr.positions[:, 0]), np.interp(t, tr.times, tr.positions[:, 1])]
-                if t - dtm < tr.times[0] - _SPAN_TOL:
-                    prev[a] = cur[a]
-                else:
-                    prev[a] = [np.interp(t - dtm, tr.times, tr.positions[:, 0]),
-                               np.interp(t - dtm, tr.times, tr.positions[:, 1])]
+            # positions at t and t - dt_m; the earlier one is the later one for a track starting after t - dt_m
+            late = firsts[avail] - _SPAN_TOL > t - dtm
+            at = np.array([t, t - dtm])
+            both = _interp_groups([tracks[int(i)] for i in avail], at)
+            for group, values in both:
+                cur[group] = values[:, 0]
+                prev[group] = np.where(late[group, None], values[:, 0], values[:, 1])
             pos_in_avail = {int(i): a for a, i in enumerate(avail)}
             exclude = np.array([pos_in_avail.get(int(rows[r]), -1) for r in sel])
             centres = np.array([tracks[int(rows[r])].positions[-1] for r in sel])
