@@ -294,3 +294,27 @@ def test_paper_config_still_valid_for_every_solver():
     for solver in ("ipopt", "fatrop", "sampling"):
         cfg = load_config("paper", {"planner": {"solver": {"type": solver, "codegen": False}}})
         assert cfg.planner.solver.type == solver
+
+
+def test_fatrop_ignores_a_dual_warm_start_so_it_is_not_computed():
+    """fatrop's iterates do not depend on lam_x0 / lam_g0 (it initialises its multipliers itself), which is why
+    ``FatropSolver`` skips the dual shift; IPOPT's do (warm_start_init_point), so IpoptSolver keeps it."""
+    cfg, data = problem(planner_config({"solver": {"codegen": False, "type": "fatrop"}}), obstacles=3, static=2, seed=2)
+    s = FatropSolver(cfg)
+    first = s.solve(data, cold_guess(data, cfg))
+    guess = dataclasses.replace(cold_guess(data, cfg), states=first.states, controls=first.controls)
+    nlp = s._nlp
+    assert nlp is not None and not FatropSolver.uses_duals and IpoptSolver.uses_duals
+    p, lay = s.parameters(data, guess)
+    a = nlp.args
+    a["x0"][:] = s.pack(lay, data, guess.states, guess.controls, s._slack_guess(guess.states))
+    a["p"][:] = p
+    a["lbx"][:7] = a["ubx"][:7] = np.concatenate([data.x0, data.u_prev])
+    out = []
+    for lam_g, lam_x in ((first.lam_g, first.lam_x), (np.zeros_like(first.lam_g), np.zeros_like(first.lam_x))):
+        a["lam_g0"][:] = lam_g
+        a["lam_x0"][:] = lam_x
+        stats = nlp.call()
+        out.append((stats["iter_count"], nlp.res["x"].copy()))
+    assert out[0][0] == out[1][0]
+    np.testing.assert_array_equal(out[0][1], out[1][1])

@@ -140,19 +140,21 @@ class OccupancyGridMap:
         theta = heading + scan.angles
         reading = np.minimum(scan.ranges, scan.max_range)
         cos, sin = np.cos(theta), np.sin(theta)
-        h = self._res / 2.0
-        n_samples = int(math.ceil(float(reading.max(initial=0.0)) / h)) + 1
+        res = self._res
+        n_samples = int(math.ceil(float(reading.max(initial=0.0)) / (res / 2.0))) + 1
         ncells = self._nx * self._ny
         free = np.zeros(ncells, dtype=bool)
         beams_per_chunk = max(1, _MAX_SAMPLES // max(n_samples, 1))
-        t = np.arange(n_samples) * h  # (S,)
+        # samples at spacing res / 2 along each beam, in cell units from the grid origin
+        t = np.arange(n_samples) * 0.5  # (S,) cells
+        cx, cy = (x - self._origin[0]) / res, (y - self._origin[1]) / res
         for s in range(0, theta.size, beams_per_chunk):
             sl = slice(s, s + beams_per_chunk)
-            mask = t[None, :] < reading[sl, None]  # (b, S)
-            px = x + t[None, :] * cos[sl, None]
-            py = y + t[None, :] * sin[sl, None]
-            lin = self._linear(px[mask], py[mask])
-            free[lin] = True
+            keep = t[None, :] < reading[sl, None] / res  # (b, S): before the reading
+            fx = np.floor(cx + np.outer(cos[sl], t))
+            fy = np.floor(cy + np.outer(sin[sl], t))
+            keep &= (fx >= 0) & (fx < self._nx) & (fy >= 0) & (fy < self._ny)
+            free[(fy[keep] * self._nx + fx[keep]).astype(np.intp)] = True
         hits = reading < scan.max_range
         hit = np.zeros(ncells, dtype=bool)
         if np.any(hits):

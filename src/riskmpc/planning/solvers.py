@@ -842,6 +842,7 @@ class _GradientSolver:
 
     name = "gradient"
     plugin = "ipopt"
+    uses_duals = True  # the solver warm-starts from lam_x0 / lam_g0
 
     def __init__(self, cfg: PlannerConfig, obstacle_capacity: int = 8, static_capacity: int | None = None) -> None:
         self.cfg = cfg
@@ -1106,7 +1107,9 @@ class _GradientSolver:
         fixed = np.concatenate([data.x0, data.u_prev])
         a["lbx"][:7] = fixed
         a["ubx"][:7] = fixed
-        lam_g0, lam_x0 = self.shift_duals(nlp, guess.lam_g, guess.lam_x)
+        # fatrop (CasADi 3.8) starts from the primal guess only and initialises its multipliers itself (same
+        # iterates with or without lam_x0 / lam_g0): the dual shift is only done for IPOPT
+        lam_g0, lam_x0 = self.shift_duals(nlp, guess.lam_g, guess.lam_x) if self.uses_duals else (None, None)
         if lam_g0 is not None and lam_x0 is not None:
             a["lam_g0"][:] = lam_g0
             a["lam_x0"][:] = lam_x0
@@ -1231,6 +1234,7 @@ class FatropSolver(_GradientSolver):
 
     name = "fatrop"
     plugin = "fatrop"
+    uses_duals = False
 
 
 # --------------------------------------------------------------------------------------------- reference
