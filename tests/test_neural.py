@@ -29,6 +29,7 @@ from riskmpc.prediction.neural.models import (
     EnsembleModel,
     TrajectoryModel,
     build_model,
+    covariance_from_cholesky,
     history_features,
 )
 from riskmpc.prediction.neural.predictor import FALLBACK_SOURCE, NeuralPredictor, shipped_model_path
@@ -50,6 +51,10 @@ def test_shapes_and_positive_definite(arch: str, neighbours: int) -> None:
     assert torch.all(chol[..., 0, 1] == 0) and torch.all(chol[..., 0, 0] > 0) and torch.all(chol[..., 1, 1] > 0)
     m, cov = model.predict(x, nb, mask)
     assert m.shape == (7, 5, 2)
+    # predict writes Sigma = L L^T out; it equals the factor of forward, scaled to m^2
+    scale = float(model.displacement_scale)
+    torch.testing.assert_close(cov, covariance_from_cholesky(chol) * scale**2, rtol=1e-6, atol=1e-9)
+    torch.testing.assert_close(m, x[:, -1:, :] + mean * scale)
     assert torch.all(torch.linalg.eigvalsh(cov.double()) > 0)
     assert torch.allclose(cov, cov.transpose(-1, -2))
     # translation invariance: offsets do not depend on where the track is
