@@ -796,7 +796,8 @@ class _StageNlp:
 
     def start_compile(self, cache: Path) -> str | None:
         """Generate the C code of the next variant ("calls", compiled with -O2 in seconds, then "inline",
-        -O1, a minute or more but about 1.5x faster) and compile it in the background. Returns an error
+        -O1, about 20 s for 10 obstacles (3 MB of C; -O2 takes twice as long and is no faster) and about 1.5x
+        faster) and compile it in the background. Returns an error
         message if that is impossible (no compiler), else None."""
         if self._compile is not None and not self._compile.done.is_set():
             return None
