@@ -30,7 +30,7 @@ from riskmpc.planning.solvers import (
 from riskmpc.types import Observation, PlanStatus, Prediction, RobotState, Track
 from tests.helpers import problem
 
-NO_CODEGEN = {"solver": {"codegen": False}}
+NO_CODEGEN = {"solver": {"codegen": False, "max_solve_ms": 1e5}}  # results must not depend on the load
 
 
 def _prediction(data) -> Prediction:  # type: ignore[no-untyped-def]
@@ -273,7 +273,8 @@ def test_compiled_nlp_is_cached_and_gives_the_same_plan(tmp_path):
 
     if shutil.which("gcc") is None and shutil.which("cc") is None:
         pytest.skip("no C compiler")
-    over = {"solver": {"type": "fatrop", "codegen_dir": str(tmp_path), "codegen_after": 0}}
+    # a generous time budget: on a loaded machine the first (interpreted) solves would lower the iteration limit
+    over = {"solver": {"type": "fatrop", "codegen_dir": str(tmp_path), "codegen_after": 0, "max_solve_ms": 1e5}}
     cfg, data = problem(planner_config(over), obstacles=3, static=2, seed=2)
     vm = FatropSolver(planner_config({"solver": {"type": "fatrop", "codegen": False}}))
     ref = vm.solve(data, cold_guess(data, cfg))
