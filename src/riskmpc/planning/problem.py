@@ -117,6 +117,9 @@ def map_risk_exact(
     return total
 
 
+_EXP_M40 = math.exp(-40.0)
+
+
 def map_gaussian_nodes(
     xs: FloatArray, ys: FloatArray, data: ProblemData, cfg: PlannerConfig, *, tolerance: float = 1e-12
 ) -> FloatArray:
@@ -146,8 +149,12 @@ def map_gaussian_nodes(
     dy2 = (ys[:, None] - my[None, :]) ** 2  # (ny, M)
 
     def factor(d2: FloatArray, sigma: float) -> FloatArray:
-        a = d2 * (1.0 / (2.0 * sigma**2))
-        return np.where(a < 40.0, np.exp(-np.minimum(a, 40.0)), 0.0)
+        # exp(-a) for a < 40, else 0 (in place: three passes over the (n, M) array)
+        a = d2 * (-1.0 / (2.0 * sigma**2))
+        np.maximum(a, -40.0, out=a)
+        np.exp(a, out=a)
+        a[a <= _EXP_M40] = 0.0
+        return a
 
     if r.beta:
         out += r.beta * _small_gemm(factor(dy2, r.sigma_d), factor(dx2, r.sigma_d))
