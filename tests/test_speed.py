@@ -145,6 +145,29 @@ def test_fatrop_and_ipopt_solve_the_same_nlp():
     assert isinstance(make_solver(cfg_f), FatropSolver)
 
 
+@pytest.mark.parametrize("solver_cls", [IpoptSolver, FatropSolver])
+def test_both_nlp_layouts_give_the_same_plan(solver_cls):
+    """Slacks as controls of their stage (fatrop's layout) or as states (IPOPT's): the same NLP, the same plan
+    from the same start, and the same warm start (pack / unpack round trip)."""
+    cfg, data = problem(planner_config(NO_CODEGEN), obstacles=3, static=2, seed=2)
+    outs = []
+    for flag in (True, False):
+        solver = type("S", (solver_cls,), {"slack_states": flag})(cfg)
+        guess = cold_guess(data, cfg)
+        out = solver.solve(data, guess)
+        assert out.success, out.message
+        p, lay = solver.parameters(data, guess)
+        assert lay.slack_states is flag
+        slack = np.abs(np.random.default_rng(0).normal(size=(lay.n, lay.ns)))
+        z = solver.pack(lay, data, out.states, out.controls, slack)
+        states, controls, s_back = solver.unpack(lay, z)
+        np.testing.assert_array_equal(states, out.states)
+        np.testing.assert_array_equal(controls, out.controls)
+        np.testing.assert_array_equal(s_back, slack)
+        outs.append(out)
+    np.testing.assert_allclose(outs[0].controls, outs[1].controls, atol=1e-4)
+
+
 def test_smooth_costs_of_fatrop_close_to_exact():
     from riskmpc.planning.problem import evaluate_costs
 
@@ -310,7 +333,7 @@ def test_fatrop_ignores_a_dual_warm_start_so_it_is_not_computed():
     a = nlp.args
     a["x0"][:] = s.pack(lay, data, guess.states, guess.controls, s._slack_guess(guess.states))
     a["p"][:] = p
-    a["lbx"][:7] = a["ubx"][:7] = np.concatenate([data.x0, data.u_prev])
+    a["lbx"][: lay.nx(0)] = a["ubx"][: lay.nx(0)] = np.concatenate([data.x0, data.u_prev, np.zeros(lay.nx(0) - 7)])
     out = []
     for lam_g, lam_x in ((first.lam_g, first.lam_x), (np.zeros_like(first.lam_g), np.zeros_like(first.lam_x))):
         a["lam_g0"][:] = lam_g

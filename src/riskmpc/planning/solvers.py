@@ -7,9 +7,14 @@ between planning steps is an NLP parameter, so the NLP is built once per *layout
 constraint slots). Cost terms are the smooth forms of ``riskmpc.planning.risk``:
 
 * tracking, control, smoothness and terminal terms of (26) with Q, R, S, P; the state carries the previous
-  control, so that Delta u_i = u_i - u_{i-1} is a per-stage term; the safety slacks of step i are controls
-  of stage i (those of step N reach x_N through the dynamics of stage N - 1, which has no controls after
-  it), so stages carry 7 states and 4 controls instead of 9 + 4 with the slacks as states;
+  control, so that Delta u_i = u_i - u_{i-1} is a per-stage term. Two layouts of the same NLP: for fatrop
+  the safety slacks of step i are controls of stage i (those of step N reach x_N through the dynamics of
+  stage N - 1), 7 states and 4 controls per stage, about 20 % less time per fatrop solve than keeping the
+  slacks as states; IPOPT keeps them as states (``_Layout.slack_states``: 9 states, 4 controls). IPOPT
+  converges more often with the compact layout, and that changed the closed loop for the worse: where it
+  used to stop at its iteration limit and brake, it converged to a relaxed plan that drove on through an
+  unmeetable chance constraint (paper suite, 400 seeds, mpc-cv: 10 -> 17 collisions, every one of the 7
+  changed seeds the same way). The benchmarks use IPOPT; its layout stays the one they were measured with;
 * collision risk w_r sum_j C^(j)_{k+i} (21)-(25) of *every* predicted obstacle (unused slots masked);
 * the map term w_r rho R_k(p_i) of (27): R = alpha p + beta D + gamma U (16)-(18) is tabulated on the nodes
   of a window around the robot holding every position reachable within the horizon (``ReachWindow``:
@@ -442,14 +447,19 @@ class _Layout:
     kc: int
     nodes: int
     ns: int
+    slack_states: bool = False
 
     def nx(self, k: int) -> int:
-        """States of stage k: [X, Y, psi, v, w, v_cmd_prev, w_cmd_prev] (+ the slacks of step N at k = N)."""
-        return 7 + (self.ns if k == self.n else 0)
+        """States of stage k: [X, Y, psi, v, w, v_cmd_prev, w_cmd_prev] (+ the slacks of step N at k = N; with
+        ``slack_states`` + the slacks of step k at every stage)."""
+        return 7 + (self.ns if self.slack_states or k == self.n else 0)
 
     def nu(self, k: int) -> int:
         """Controls of stage k < N: [v_cmd, w_cmd] (+ the slacks of step k for k >= 1, + those of step N at
-        k = N - 1, which reach x_N through the dynamics: stage N has no controls)."""
+        k = N - 1, which reach x_N through the dynamics: stage N has no controls; with ``slack_states`` + the
+        slacks of step k + 1, which the dynamics copy into x_{k+1})."""
+        if self.slack_states:
+            return 2 + self.ns
         return 2 + (self.ns if k >= 1 else 0) + (self.ns if k == self.n - 1 else 0)
 
 
@@ -472,6 +482,13 @@ def _index(lay: _Layout) -> _Index:
     x = np.zeros((n + 1, 7), dtype=int)
     u = np.zeros((n, 2), dtype=int)
     sl = np.zeros((n, ns), dtype=int)
+    if lay.slack_states:  # uniform stages [x_k (7 + ns), u_k (2 + ns)]: step k's slacks in x_k and u_{k-1}
+        stride = 9 + 2 * ns
+        x[:] = stride * np.arange(n + 1)[:, None] + np.arange(7)[None, :]
+        u[:] = stride * np.arange(n)[:, None] + 7 + ns + np.arange(2)[None, :]
+        sl[:] = stride * np.arange(1, n + 1)[:, None] + 7 + np.arange(ns)[None, :]
+        bounded = u[:, :1] + 2 + np.arange(ns)[None, :]
+        return _Index(x, u, sl, bounded, n * stride + 7 + ns)
     o = 0
     for k in range(n + 1):
         x[k] = o + np.arange(7)
@@ -506,8 +523,9 @@ class _StageNlp:
         U = [ca.SX.sym(f"u{k}", lay.nu(k)) for k in range(n)]
 
         def slacks(i: int) -> tuple[Any, Any]:
-            """(S_moving, S_static) of step i = 1..N: controls of stage i, or the last states at i = N."""
-            return (X[n][7], X[n][8]) if i == n else (U[i][2], U[i][3])
+            """(S_moving, S_static) of step i = 1..N: controls of stage i, or the last states at i = N (with
+            ``slack_states``: the last states of every stage)."""
+            return (X[i][7], X[i][8]) if lay.slack_states or i == n else (U[i][2], U[i][3])
 
         goal = ca.SX.sym("goal", 3)  # X_ref, Y_ref, psi_ref
         risk_p = ca.SX.sym("risk", 5 * lay.jc, n)  # per slot: mx, my, sqrt_lambda, d_safe, mask
@@ -592,7 +610,7 @@ class _StageNlp:
                 xk[4] + dt * (-xk[4] + uk[1]) / tw,
                 uk[0],
                 uk[1],
-            ] + ([uk[lay.nu(k) - 2], uk[lay.nu(k) - 1]] if ns and k == n - 1 else [])
+            ] + ([uk[lay.nu(k) - 2], uk[lay.nu(k) - 1]] if ns and (lay.slack_states or k == n - 1) else [])
             start = len(g)
             for i in range(lay.nx(k + 1)):
                 add(X[k + 1][i] - nxt[i], 0.0, 0.0)
@@ -844,6 +862,7 @@ class _GradientSolver:
     name = "gradient"
     plugin = "ipopt"
     uses_duals = True  # the solver warm-starts from lam_x0 / lam_g0
+    slack_states = True  # the NLP layout (see the module docstring)
 
     def __init__(self, cfg: PlannerConfig, obstacle_capacity: int = 8, static_capacity: int | None = None) -> None:
         self.cfg = cfg
@@ -895,7 +914,7 @@ class _GradientSolver:
         kc = min(jc + self._static_capacity, self.cfg.solver.constraint_slots) if ns else 0
         if kc == 0:
             ns = 0
-        return _Layout(self.n, self.nc, jc, kc, self.window.nodes, ns)
+        return _Layout(self.n, self.nc, jc, kc, self.window.nodes, ns, self.slack_states)
 
     def _get(self, lay: _Layout) -> _StageNlp:
         nlp = self._nlps.get(lay)
@@ -1068,10 +1087,11 @@ class _GradientSolver:
                 g[a[0] : a[0] + m] = lam_g[b[0] : b[0] + m]
         idx = _index(nlp.lay)
         x = np.zeros_like(lam_x)
-        for block in (idx.x, idx.u, idx.bounded):
+        x[idx.x[:-1]] = lam_x[idx.x[1:]]
+        x[idx.x[-1]] = lam_x[idx.x[-1]]  # the last stage repeated; its controls start without multipliers
+        for block in (idx.u, idx.bounded):
             if block.size:
                 x[block[:-1]] = lam_x[block[1:]]
-                x[block[-1]] = lam_x[block[-1]]
         x[idx.x[0]] = 0.0  # x_0 is fixed by its bounds
         return g, x
 
@@ -1105,9 +1125,9 @@ class _GradientSolver:
         a = nlp.args
         a["x0"][:] = self.pack(lay, data, guess.states, guess.controls, slack0)
         a["p"][:] = p
-        fixed = np.concatenate([data.x0, data.u_prev])
-        a["lbx"][:7] = fixed
-        a["ubx"][:7] = fixed
+        fixed = np.concatenate([data.x0, data.u_prev, np.zeros(lay.nx(0) - 7)])
+        a["lbx"][: lay.nx(0)] = fixed
+        a["ubx"][: lay.nx(0)] = fixed
         # fatrop (CasADi 3.8) starts from the primal guess only and initialises its multipliers itself (same
         # iterates with or without lam_x0 / lam_g0): the dual shift is only done for IPOPT
         lam_g0, lam_x0 = self.shift_duals(nlp, guess.lam_g, guess.lam_x) if self.uses_duals else (None, None)
@@ -1236,6 +1256,7 @@ class FatropSolver(_GradientSolver):
     name = "fatrop"
     plugin = "fatrop"
     uses_duals = False
+    slack_states = False
 
 
 # --------------------------------------------------------------------------------------------- reference
