@@ -61,6 +61,7 @@ def test_cost_report_is_evaluated_when_read_and_equals_the_exact_costs(planner, 
     planner.reset()
     obs = _obs(tracks=[_track(7, 8, 0.0)])
     r = planner.plan(obs)
+    assert "risk" in r.diagnostics and "nope" not in r.diagnostics
     assert calls == []
     data = dataclasses.replace(planner._problem(obs, r.prediction), u_prev=np.zeros(2))  # u_prev before the step
     exact = evaluate_costs(r.states[None], r.controls[None], data, planner.cfg)

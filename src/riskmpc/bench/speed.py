@@ -405,7 +405,8 @@ def add_bench_speed_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="planner settings: the paper scenario's (default) or the quality benchmarks' profile "
                         "(truncated risk: obstacles out of reach leave the NLP)")
     p.add_argument("--max-solve-ms", type=float, default=None,
-                   help="solver time budget per step in ms (default: the planner's, 250)")
+                   help="solver time budget per step in ms (default: the planner's; 250, or 2000 with "
+                        "--profile benchmark)")
     p.add_argument("--no-do-mpc", action="store_true", help="skip the do-mpc reference")
     p.add_argument("--threads", type=int, default=1,
                    help="BLAS/torch threads during the run (default 1; 0 leaves the libraries' defaults)")

@@ -106,6 +106,9 @@ class Diagnostics(Mapping[str, Any]):
             return float(risk[0]) if risk.size else 0.0
         return self._values[key]
 
+    def __contains__(self, key: object) -> bool:  # without evaluating the report
+        return key in self._values or key in self._LAZY
+
     def __iter__(self) -> Iterator[str]:
         yield from self._values
         yield from self._LAZY
