@@ -78,25 +78,9 @@ class ConstantVelocityPredictor:
         on x and y, the two axes share one 2x2 covariance [[a, b], [b, c]] over (position, velocity); the means
         differ. Returns (positions (2,), velocities (2,), (a, b, c), last time stamp)."""
         times = track.times[-self.max_history :]
-        pos = track.positions[-self.max_history :]
-        r = self.position_noise**2
-        q = self.accel_noise
-        p = pos[0].astype(float).copy()
-        v = np.zeros(2)
-        a, b, c = r, 0.0, self.initial_speed_std**2
-        for k in range(1, times.size):
-            h = float(times[k] - times[k - 1])
-            # predict: F = [[1, h], [0, 1]], Q = q [[h^3/3, h^2/2], [h^2/2, h]]
-            p = p + h * v
-            a, b, c = a + 2 * h * b + h * h * c + q * h**3 / 3, b + h * c + q * h * h / 2, c + q * h
-            # update with the observed position (H = [1, 0]), Joseph-equivalent symmetric form for 2x2
-            s_ = a + r
-            ka, kb = a / s_, b / s_
-            innov = pos[k] - p
-            p = p + ka * innov
-            v = v + kb * innov
-            a, b, c = (1 - ka) * a, (1 - ka) * b, c - kb * b
-        return p, v, (a, b, c), float(times[-1])
+        pos = np.asarray(track.positions[-self.max_history :], dtype=float)
+        wp, wv, cov = self._weights(times)
+        return wp @ pos, wv @ pos, cov, float(times[-1])
 
     def filter(self, track: Track) -> tuple[FloatArray, FloatArray, float]:
         """Kalman-filtered state [x, y, vx, vy] and 4x4 covariance at the track's last time stamp."""
@@ -108,10 +92,12 @@ class ConstantVelocityPredictor:
         return np.concatenate([p, v]), cov, t_last
 
     def _weights(self, times: FloatArray) -> tuple[FloatArray, FloatArray, tuple[float, float, float]]:
-        """The filter of ``_filter_axis`` as linear weights on the observed positions: for any positions z
-        (n, 2) observed at ``times`` (n,), the filtered position is w_p @ z and the velocity w_v @ z (the
-        gains depend on the time gaps only, so tracks observed at the same time stamps share them). Same
-        recursion and arithmetic order as ``_filter_axis``, on weight vectors instead of positions."""
+        """The Kalman filter of (9) as linear weights on the observed positions: for any positions z (n, 2)
+        observed at ``times`` (n,), the filtered position is w_p @ z and the velocity w_v @ z, and the shared
+        covariance (a, b, c) (the gains depend on the time gaps only, so tracks observed at the same time
+        stamps share them). Each step predicts with F = [[1, h], [0, 1]], Q = q [[h^3/3, h^2/2], [h^2/2, h]]
+        and updates with the observed position (H = [1, 0]) in the Joseph-equivalent symmetric 2x2 form; the
+        prior is the first position (variance r) at rest (variance initial_speed_std^2)."""
         n = times.size
         r = self.position_noise**2
         q = self.accel_noise
