@@ -151,29 +151,28 @@ class OccupancyGridMap:
         for s in range(0, theta.size, beams_per_chunk):
             sl = slice(s, s + beams_per_chunk)
             keep = t[None, :] < reading[sl, None] / res  # (b, S): before the reading
-            fx = np.floor(cx + np.outer(cos[sl], t))
-            fy = np.floor(cy + np.outer(sin[sl], t))
-            keep &= (fx >= 0) & (fx < self._nx) & (fy >= 0) & (fy < self._ny)
-            free[(fy[keep] * self._nx + fx[keep]).astype(np.intp)] = True
+            free[self._flat(cx + np.outer(cos[sl], t), cy + np.outer(sin[sl], t), keep)] = True
         hits = reading < scan.max_range
         hit = np.zeros(ncells, dtype=bool)
         if np.any(hits):
             hx = x + reading[hits] * cos[hits]
             hy = y + reading[hits] * sin[hits]
-            hit[self._linear(hx, hy)] = True
+            hit[self._flat((hx - self._origin[0]) / res, (hy - self._origin[1]) / res)] = True
         free &= ~hit
         flat = self._l.reshape(-1)
         flat[free] += self._d_free
         flat[hit] += self._d_hit
         np.clip(self._l, self._cfg.l_min, self._cfg.l_max, out=self._l)
 
-    def _linear(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
-        """Flat indices iy * nx + ix of the cells containing the points inside the grid (repeats kept: the
-        callers mark boolean masks, where a repeat costs nothing and sorting them out would cost a sort)."""
-        fx = np.floor((px - self._origin[0]) / self._res)
-        fy = np.floor((py - self._origin[1]) / self._res)
+    def _flat(self, gx: np.ndarray, gy: np.ndarray, keep: np.ndarray | None = None) -> np.ndarray:
+        """Flat indices iy * nx + ix of the cells containing the points at grid coordinates (gx, gy) (in cells
+        from the origin) that lie inside the grid and, if given, where ``keep`` (repeats kept: the callers mark
+        boolean masks, where a repeat costs nothing and sorting them out would cost a sort)."""
+        fx, fy = np.floor(gx), np.floor(gy)
         ok = (fx >= 0) & (fx < self._nx) & (fy >= 0) & (fy < self._ny)
-        return fy[ok].astype(np.intp) * self._nx + fx[ok].astype(np.intp)
+        if keep is not None:
+            ok &= keep
+        return (fy[ok] * self._nx + fx[ok]).astype(np.intp)
 
     # ------------------------------------------------------------------ construction
     @classmethod
