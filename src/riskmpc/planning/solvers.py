@@ -664,9 +664,7 @@ class _StageNlp:
         ubx = np.full(self.nz, np.inf)
         lbx[idx.u[:, 0]], ubx[idx.u[:, 0]] = cfg.v_min, cfg.v_max
         lbx[idx.u[:, 1]], ubx[idx.u[:, 1]] = -cfg.w_max, cfg.w_max
-        for k in range(n):  # every slack in the controls (own step and, at N - 1, step N) is >= 0
-            o = int(idx.u[k, 0])
-            lbx[o + 2 : o + lay.nu(k)] = 0.0
+        lbx[idx.bounded] = 0.0  # every slack that is a control is >= 0 (the copies in states follow)
         self.lbx, self.ubx = lbx, ubx
         self.cost_fun = ca.Function("costs", [z, params], [ca.vertcat(*terms.values(), safety)])
         nlp = {"x": z, "p": params, "f": total, "g": gg}
@@ -747,8 +745,7 @@ class _StageNlp:
         """Use a solver (from the compiled library when there is one) with another iteration limit. Building
         one costs a few hundred ms, so each (library, limit) is built once and kept: callers pick limits from a
         few levels (``iteration_levels``), never a new number per solve."""
-        key = (None if self.library is None else str(self.library), int(max_iter))
-        bound = self._bound.get(key)
+        bound = self._bound.get(self._bound_key(max_iter))
         if bound is None:
             opts = dict(self.opts)
             if self.plugin == "fatrop":
@@ -763,10 +760,13 @@ class _StageNlp:
             self.solver, self.args, self.res, self._buf, self._trigger, self.opts = bound
             self.max_iter = int(max_iter)
 
+    def _bound_key(self, max_iter: int) -> tuple[str | None, int]:
+        return (None if self.library is None else str(self.library), int(max_iter))
+
     def _remember(self) -> None:
         """Keep the bound solver under (library, max_iter) for ``set_max_iter``."""
-        key = (None if self.library is None else str(self.library), self.max_iter)
-        self._bound[key] = (self.solver, self.args, self.res, self._buf, self._trigger, self.opts)
+        self._bound[self._bound_key(self.max_iter)] = (self.solver, self.args, self.res, self._buf, self._trigger,
+                                                       self.opts)
 
     def call(self) -> dict[str, Any]:
         """Solve with the values in ``self.args``; results in ``self.res``; returns the solver statistics."""
@@ -1061,10 +1061,6 @@ class _GradientSolver:
             z[idx.s] = s
             z[idx.bounded] = s
         return z
-
-    @staticmethod
-    def _nlp_nz(lay: _Layout) -> int:
-        return _index(lay).nz
 
     def unpack(self, lay: _Layout, z: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         idx = _index(lay)
