@@ -27,6 +27,7 @@ from riskmpc.prediction.neural.losses import displacement_nll, gaussian_nll, get
 from riskmpc.prediction.neural.models import (
     ARCHITECTURES,
     EnsembleModel,
+    FusedEnsemble,
     TrajectoryModel,
     build_model,
     covariance_from_cholesky,
@@ -83,6 +84,63 @@ def test_ensemble_is_the_mixture_of_its_members(tmp_path: Path) -> None:
     torch.testing.assert_close(loaded.predict(x)[0], mean)
     with pytest.raises(ValueError, match="must share"):
         EnsembleModel([members[0], TrajectoryModel("gru", 5, 3, hidden=8, neighbours=2)])
+
+
+@pytest.mark.parametrize("arch", ARCHITECTURES)
+@pytest.mark.parametrize(("members", "layers", "neighbours", "cv_residual"),
+                         [(1, 1, 0, True), (3, 1, 3, True), (2, 2, 3, False), (3, 2, 0, True)])
+def test_fused_ensemble_predicts_like_its_members(arch: str, members: int, layers: int, neighbours: int,
+                                                  cv_residual: bool) -> None:
+    torch.manual_seed(5)
+    models = [
+        TrajectoryModel(arch, 6, 4, hidden=12, layers=layers, displacement_scale=0.2 + 0.3 * k,
+                        cv_residual=cv_residual, neighbours=neighbours, neighbour_scale=1.0 + k).eval()
+        for k in range(members)
+    ]
+    for m in models:  # trained-looking weights: the heads start near zero
+        with torch.no_grad():
+            for p in m.parameters():
+                p.add_(0.3 * torch.randn_like(p))
+    model = models[0] if members == 1 else EnsembleModel(models)
+    fused = FusedEnsemble(model)
+    x = torch.cumsum(torch.randn(5, 6, 2) * 0.4, dim=1) + 3.0
+    nb = x[:, -1][:, None, None, :] + torch.randn(5, 3, 2, 2)
+    mask = torch.rand(5, 3) > 0.4
+    cases = [(None, None), (nb, mask), (nb, None), (nb[:, :0], mask[:, :0])] if neighbours else [(None, None)]
+    for n_in, m_in in cases:
+        want = model.predict(x, n_in, m_in)
+        got = fused.predict(x, n_in, m_in)
+        for w, g in zip(want, got, strict=True):
+            torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-5)
+    assert FusedEnsemble.fusable(model)
+    with pytest.raises(ValueError, match="positions must have shape"):
+        fused.predict(x[:, 1:])
+
+
+def test_members_of_other_widths_are_not_fused_and_the_predictor_still_works() -> None:
+    torch.manual_seed(6)
+    ens = EnsembleModel([TrajectoryModel("gru", 4, 3, hidden=8), TrajectoryModel("gru", 4, 3, hidden=6)])
+    assert not FusedEnsemble.fusable(ens)
+    with pytest.raises(ValueError, match="differ"):
+        FusedEnsemble(ens)
+    pred = NeuralPredictor(ens, {"dt": 0.4})
+    out = pred.predict([_track(0, 30), _track(1, 25)], 3, 0.4)
+    assert out.sources == ("gru", "gru")
+    hist = torch.as_tensor(pred.histories([_track(0, 30)])[0], dtype=torch.float32)
+    mean, _ = ens.predict(hist - hist[:, -1:], torch.zeros(1, 0, 2, 2), torch.zeros(1, 0, dtype=torch.bool))
+    np.testing.assert_allclose(out.mean[0, 2], _track(0, 30).positions[-1] + mean[0, 2].numpy(), rtol=1e-5)
+
+
+def test_predictor_follows_weights_changed_after_construction() -> None:
+    pred = _predictor()
+    tr = [_track(0, 30), _track(1, 25)]
+    before = pred.predict(tr, 4, 0.4).mean
+    torch.manual_seed(9)
+    other = TrajectoryModel(**pred.model.config())
+    pred.model.load_state_dict(other.state_dict())  # in place: the fused copy must follow
+    after = pred.predict(tr, 4, 0.4).mean
+    assert not np.allclose(before, after)
+    np.testing.assert_allclose(after, NeuralPredictor(other, pred.metadata).predict(tr, 4, 0.4).mean, rtol=1e-5)
 
 
 @settings(max_examples=25, deadline=None)

@@ -37,6 +37,7 @@ __all__ = [
     "ARCHITECTURES",
     "AnyModel",
     "EnsembleModel",
+    "FusedEnsemble",
     "TrajectoryModel",
     "build_model",
     "covariance_from_cholesky",
@@ -274,6 +275,207 @@ class EnsembleModel(nn.Module):
 
 
 AnyModel = TrajectoryModel | EnsembleModel
+
+
+def _members(model: AnyModel) -> list[TrajectoryModel]:
+    return [m for m in model.members if isinstance(m, TrajectoryModel)] if isinstance(model, EnsembleModel) else [model]
+
+
+class FusedEnsemble(nn.Module):
+    """The members of an ensemble (or one model) as one network, for inference: every layer of the M members
+    becomes one layer of M times their width with block-diagonal weights (the recurrent encoder's gates too:
+    a GRU/LSTM gate is elementwise, so a block-diagonal hidden-to-hidden matrix keeps the members apart), and
+    each member's input scales are folded into its first weights. ``predict`` gives the same numbers as
+    the model's ``predict`` (up to float32 rounding, tested) with one call per layer instead of one per
+    layer and member: at a planning step's sizes the forward pass is dominated by per-call overhead (the
+    shipped 2-member planner model: ~0.9 -> ~0.6 ms for 10 obstacles; the block-diagonal products do M
+    times the arithmetic of the members', so the gain shrinks with more members).
+
+    Built from a trained model (``FusedEnsemble(model)``); the weights are copies (``NeuralPredictor``
+    rebuilds it when the model's weights change). Members must share their architecture, width, depth,
+    ``cv_residual`` and neighbours (``fusable`` says whether they do)."""
+
+    scale: Tensor  # registered buffer (M,): the members' displacement scales, m
+    head: nn.Sequential
+    cov_head: nn.Sequential
+
+    def __init__(self, model: AnyModel) -> None:
+        super().__init__()
+        members = _members(model)
+        if not self.fusable(model):
+            raise ValueError("ensemble members differ in arch, hidden, layers, cv_residual or neighbours")
+        first = members[0]
+        m_count, h = len(members), first.hidden
+        wide = m_count * h
+        self.arch, self.obs_length, self.pred_length = first.arch, first.obs_length, first.pred_length
+        self.neighbours, self.cv_residual, self.members = first.neighbours, first.cv_residual, m_count
+        self.hidden = h
+        scale = torch.stack([m.displacement_scale.detach().float() for m in members])  # (M,)
+        self.register_buffer("scale", scale)
+        inv = 1.0 / scale
+
+        def block(weights: list[Tensor], gates: int, col_scale: list[Tensor] | None = None, stack_cols: bool = True
+                  ) -> Tensor:
+            """Weights (gates * out_m, in_m) of each member -> (gates * M out_m, M in_m) block diagonal (or, with
+            ``stack_cols=False``, (gates * M out_m, in_m): every member reads the same input)."""
+            out_m = weights[0].shape[0] // gates
+            in_m = weights[0].shape[1]
+            full = torch.zeros(gates * m_count * out_m, (m_count if stack_cols else 1) * in_m)
+            for k, w in enumerate(weights):
+                w = w.detach() if col_scale is None else w.detach() * col_scale[k][None, :]
+                c0 = k * in_m if stack_cols else 0
+                for g in range(gates):
+                    r0 = g * m_count * out_m + k * out_m
+                    full[r0 : r0 + out_m, c0 : c0 + in_m] = w[g * out_m : (g + 1) * out_m]
+            return full
+
+        def bias(biases: list[Tensor], gates: int) -> Tensor:
+            out_m = biases[0].shape[0] // gates
+            return torch.cat([b.detach()[g * out_m : (g + 1) * out_m] for g in range(gates) for b in biases])
+
+        def linear(layers: list[nn.Linear], col_scale: list[Tensor] | None = None, stack_cols: bool = True
+                   ) -> nn.Linear:
+            w = block([lin.weight for lin in layers], 1, col_scale, stack_cols)
+            lin = nn.Linear(w.shape[1], w.shape[0])
+            with torch.no_grad():
+                lin.weight.copy_(w)
+                lin.bias.copy_(bias([layer.bias for layer in layers], 1))
+            return lin
+
+        feat_scale = [inv[k].expand(_FEATURES) for k in range(m_count)]  # features enter unscaled
+        self.encoder: nn.Module
+        if first.arch in ("gru", "lstm"):
+            gates = 3 if first.arch == "gru" else 4
+            cls = nn.GRU if first.arch == "gru" else nn.LSTM
+            rnn = cls(_FEATURES, wide, num_layers=first.layers, batch_first=True)
+            with torch.no_grad():
+                for layer in range(first.layers):
+                    src = [_cast_rnn(m.encoder) for m in members]
+                    w_ih = [getattr(r, f"weight_ih_l{layer}") for r in src]
+                    getattr(rnn, f"weight_ih_l{layer}").copy_(
+                        block(w_ih, gates, feat_scale, stack_cols=False) if layer == 0 else block(w_ih, gates)
+                    )
+                    w_hh = [getattr(r, f"weight_hh_l{layer}") for r in src]
+                    getattr(rnn, f"weight_hh_l{layer}").copy_(block(w_hh, gates))
+                    for name in (f"bias_ih_l{layer}", f"bias_hh_l{layer}"):
+                        getattr(rnn, name).copy_(bias([getattr(r, name) for r in src], gates))
+            self.encoder = rnn
+        else:
+            steps = first.obs_length - 1
+            seqs = [list(_cast_seq(m.encoder)) for m in members]  # Flatten, Linear, ReLU, (Linear, ReLU) ...
+            mods: list[nn.Module] = [nn.Flatten()]
+            for i, mod in enumerate(seqs[0]):
+                if isinstance(mod, nn.Linear):
+                    lins = [_cast_linear(s[i]) for s in seqs]
+                    if i == 1:
+                        mods.append(linear(lins, [inv[k].expand(steps * _FEATURES) for k in range(m_count)], False))
+                    else:
+                        mods.append(linear(lins))
+                elif isinstance(mod, nn.ReLU):
+                    mods.append(nn.ReLU())
+            self.encoder = nn.Sequential(*mods)
+        self.social: nn.Module | None = None
+        if first.neighbours:
+            socials = [list(_cast_seq(m.social)) for m in members]
+            nb_scale = [
+                torch.tensor([1 / m.neighbour_scale] * 2 + [float(inv[k])] * 2 + [1.0]) for k, m in enumerate(members)
+            ]
+            self.social = nn.Sequential(
+                linear([_cast_linear(s[0]) for s in socials], nb_scale, False), nn.ReLU(),
+                linear([_cast_linear(s[2]) for s in socials]), nn.ReLU(),
+            )
+
+        def head(name: str) -> nn.Sequential:
+            seqs = [list(_cast_seq(getattr(m, name))) for m in members]
+            first_w = [_cast_linear(s[0]).weight for s in seqs]  # (h, enc_out): [encoder code, social code]
+            parts = [block([w[:, :h] for w in first_w], 1)]
+            if first.neighbours:
+                parts.append(block([w[:, h:] for w in first_w], 1))
+            lin0 = nn.Linear(sum(p.shape[1] for p in parts), wide)
+            with torch.no_grad():
+                lin0.weight.copy_(torch.cat(parts, dim=1))
+                lin0.bias.copy_(bias([_cast_linear(s[0]).bias for s in seqs], 1))
+            return nn.Sequential(lin0, nn.ReLU(), linear([_cast_linear(s[2]) for s in seqs]))
+
+        self.head = head("head")
+        self.cov_head = head("cov_head")
+        self.neighbour_scale = first.neighbour_scale
+        self.eval()
+
+    @staticmethod
+    def fusable(model: AnyModel) -> bool:
+        """Whether the members share everything the fused layers need (arch, hidden, layers, cv_residual,
+        neighbours)."""
+        members = _members(model)
+        keys = {(m.arch, m.hidden, m.layers, m.cv_residual, m.neighbours, m.obs_length, m.pred_length)
+                for m in members}
+        return len(keys) == 1
+
+    @torch.no_grad()
+    def predict(
+        self, positions: Tensor, neighbours: Tensor | None = None, mask: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """As ``EnsembleModel.predict`` (``TrajectoryModel.predict`` for one member): mixture mean (B, N_p, 2)
+        in m and covariance (B, N_p, 2, 2) in m^2."""
+        if positions.ndim != 3 or positions.shape[1] != self.obs_length or positions.shape[2] != 2:
+            raise ValueError(f"positions must have shape (B, {self.obs_length}, 2), got {tuple(positions.shape)}")
+        b, m_count, p = positions.shape[0], self.members, self.pred_length
+        disp = positions[:, 1:] - positions[:, :-1]
+        feats = torch.cat([disp, positions[:, 1:] - positions[:, -1:]], dim=-1)  # unscaled (m)
+        if self.arch == "mlp":
+            code = self.encoder(feats)
+        else:
+            out, _ = self.encoder(feats)
+            code = out[:, -1]
+        if self.social is not None:
+            if neighbours is None or neighbours.shape[1] == 0:
+                pooled = code.new_zeros(code.shape)
+            else:
+                if neighbours.ndim != 4 or neighbours.shape[0] != b or neighbours.shape[2:] != (2, 2):
+                    raise ValueError(f"neighbours must have shape ({b}, K, 2, 2), got {tuple(neighbours.shape)}")
+                last = positions[:, -1]
+                rel = neighbours[:, :, 1] - last[:, None]
+                rel_disp = (neighbours[:, :, 1] - neighbours[:, :, 0]) - disp[:, -1][:, None]
+                close = 1.0 / (1.0 + torch.linalg.vector_norm(rel, dim=-1, keepdim=True))
+                emb = self.social(torch.cat([rel, rel_disp, close], dim=-1))
+                if mask is not None:
+                    emb = emb.masked_fill(~mask[..., None], 0.0)  # embeddings are >= 0: 0 is neutral for max
+                pooled = emb.max(dim=1).values
+            code = torch.cat([code, pooled], dim=-1)
+        s = self.scale.view(1, m_count, 1, 1)
+        mean = self.head(code).view(b, m_count, p, 2) * s  # offsets in m
+        if self.cv_residual:
+            steps = torch.arange(1, p + 1, dtype=feats.dtype)
+            mean = mean + steps[None, None, :, None] * disp[:, None, -1:, :]
+        mean = mean + positions[:, None, -1:, :]
+        raw = self.cov_head(code).view(b, m_count, p, 3)
+        chol = nn.functional.softplus(raw[..., :2] + 0.5413) + _CHOL_EPS  # diag(L)
+        s2 = self.scale.view(1, m_count, 1) ** 2
+        d0, d1, off = chol[..., 0], chol[..., 1], raw[..., 2]
+        cxx, cxy, cyy = d0 * d0 * s2, d0 * off * s2, (off * off + d1 * d1) * s2  # L L^T, L = [[d0, 0], [off, d1]]
+        mix = mean.mean(dim=1)  # (B, P, 2)
+        dev = mean - mix[:, None]
+        dx, dy = dev[..., 0], dev[..., 1]
+        cov = torch.stack([
+            torch.stack([(cxx + dx * dx).mean(1), (cxy + dx * dy).mean(1)], -1),
+            torch.stack([(cxy + dx * dy).mean(1), (cyy + dy * dy).mean(1)], -1),
+        ], -2)
+        return mix, cov
+
+
+def _cast_rnn(module: nn.Module | None) -> nn.RNNBase:
+    assert isinstance(module, nn.RNNBase)
+    return module
+
+
+def _cast_linear(module: nn.Module | None) -> nn.Linear:
+    assert isinstance(module, nn.Linear)
+    return module
+
+
+def _cast_seq(module: nn.Module | None) -> nn.Sequential:
+    assert isinstance(module, nn.Sequential)
+    return module
 
 _ALLOWED = {
     "arch", "obs_length", "pred_length", "hidden", "layers", "displacement_scale", "cv_residual",

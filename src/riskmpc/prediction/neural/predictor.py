@@ -36,7 +36,7 @@ import torch
 
 from riskmpc.prediction.base import Predictor
 from riskmpc.prediction.neural.checkpoint import load_checkpoint
-from riskmpc.prediction.neural.models import AnyModel, EnsembleModel, TrajectoryModel
+from riskmpc.prediction.neural.models import AnyModel, EnsembleModel, FusedEnsemble, TrajectoryModel
 from riskmpc.types import FloatArray, Prediction, Track
 
 __all__ = ["FALLBACK_SOURCE", "PROTOCOLS", "NeuralPredictor", "shipped_model_path"]
@@ -124,6 +124,9 @@ class NeuralPredictor:
         if not (math.isfinite(min_std) and min_std > 0):
             raise ValueError(f"min_std must be positive and finite, got {min_std!r}")
         self.model = model.eval()
+        self._fused: FusedEnsemble | None = None
+        self._fused_of: tuple[int, list[torch.Tensor], bool] | None = None  # id(model), its tensors, fusable
+        self._fused_key: tuple[int, ...] = ()
         self.metadata = metadata
         self.model_dt = float(dt)
         self.obs_length = model.obs_length
@@ -211,7 +214,7 @@ class NeuralPredictor:
         torch.set_num_threads(1)  # a tiny forward pass: one thread avoids spinning against the solver
         try:
             with torch.inference_mode():
-                mean, cov = self.model.predict(
+                mean, cov = self._inference_model().predict(
                     torch.as_tensor(rel, dtype=torch.float32),
                     torch.as_tensor(neighbours - origin[:, :, None, :], dtype=torch.float32),
                     torch.as_tensor(mask),
@@ -222,6 +225,23 @@ class NeuralPredictor:
         cov_np = cov.double().numpy()
         cov_np = 0.5 * (cov_np + np.swapaxes(cov_np, -1, -2)) * self.scales[None, :, None, None]
         return mean_np, cov_np
+
+    def _inference_model(self) -> AnyModel | FusedEnsemble:
+        """The members fused into one network (``FusedEnsemble``: the same numbers with one call per layer),
+        rebuilt whenever a weight of ``self.model`` changed (each tensor's in-place version counter, which
+        ``load_state_dict`` and optimiser steps advance) or the model was replaced; the model itself when its
+        members cannot be fused."""
+        model = self.model
+        if self._fused_of is None or self._fused_of[0] != id(model):
+            tensors = list(model.parameters()) + list(model.buffers())
+            self._fused_of, self._fused = (id(model), tensors, FusedEnsemble.fusable(model)), None
+        _, tensors, fusable = self._fused_of
+        if not fusable:
+            return model
+        key = tuple(t._version for t in tensors)
+        if self._fused is None or key != self._fused_key:
+            self._fused, self._fused_key = FusedEnsemble(model), key
+        return self._fused
 
     def _map_times(
         self, offsets: FloatArray, cov: FloatArray, tau: FloatArray
