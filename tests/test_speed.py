@@ -263,6 +263,44 @@ def test_bench_speed_json_structure(tmp_path, capsys):
         assert sum(c["status"].values()) == 3
 
 
+def test_do_mpc_solves_the_planners_problems_in_either_schedule(monkeypatch):
+    """The reference gets ``Planner.last_problem`` of every step, in order, whether it runs after the episode
+    (default) or interleaved; its warm-start chain is the same, so are its controls."""
+    from riskmpc.bench import do_mpc_reference
+    from riskmpc.bench.speed import run_case, speed_scenario
+    from riskmpc.planning.planner import Planner
+
+    seen: list[tuple[str, np.ndarray, np.ndarray]] = []
+    planned: list[np.ndarray] = []
+    orig_step = do_mpc_reference.DoMpcReference.step
+    orig_plan = Planner.plan
+
+    def step(self, data):
+        u, ms = orig_step(self, data)
+        seen.append((schedule, data.x0.copy(), u.copy()))
+        return u, ms
+
+    def plan(self, obs):
+        out = orig_plan(self, obs)
+        planned.append(self.last_problem.x0.copy())
+        return out
+
+    monkeypatch.setattr(do_mpc_reference.DoMpcReference, "step", step)
+    monkeypatch.setattr(Planner, "plan", plan)
+    cases = {}
+    for schedule in ("after", "interleaved"):
+        planned.clear()
+        cases[schedule] = run_case(speed_scenario(2, steps=3, solver="sampling"), interleave=schedule == "interleaved")
+        assert cases[schedule]["do_mpc_schedule"] == schedule
+        got = [x for s, x, _ in seen if s == schedule]
+        # the first call builds the reference on the first problem, then the three steps of the episode
+        np.testing.assert_array_equal(np.array(got[1:]), np.array(planned[1:]))
+        assert len(got) == 4
+    u_after = [u for s, _, u in seen if s == "after"]
+    u_inter = [u for s, _, u in seen if s == "interleaved"]
+    np.testing.assert_allclose(u_after, u_inter, atol=1e-8)
+
+
 def test_bench_speed_rejects_bad_arguments():
     from riskmpc.bench.speed import speed_scenario
 

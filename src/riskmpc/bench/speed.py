@@ -14,8 +14,14 @@ walkers (random start, heading and speed 0.3-0.8 m/s, reflecting border, all of 
   ``risk`` diagnostics are evaluated when first read, so a robot that only applies the control skips it;
   measured here, outside ``total_ms``, because the simulator's episode log reads it every step).
 
-In the same process, on the same problem at the same step (the planner's state, prediction and static
-points), the do-mpc reference (``riskmpc.bench.do_mpc_reference``) runs ``make_step``; its time is
+In the same process, on the same problems (``Planner.last_problem`` of every step: the planner's state,
+prediction and static points), the do-mpc reference (``riskmpc.bench.do_mpc_reference``) runs ``make_step``,
+warm-started from step to step as in a closed loop. By default it runs after the episode, over the recorded
+problems, so that each implementation is timed in its steady state, as a robot would run it: interleaving
+them (``interleave=True``, ``--interleave-do-mpc``) lets do-mpc's ~30 ms of Python and IPOPT evict the
+planner's code and data from the caches between its steps: 10 walkers, fatrop, 4 pairs of episodes
+alternating in one process, the planning step's total p50 was 4.68 ms interleaved against 3.74 ms after
+(every pair the same way; predict, map and solve all slower), do-mpc's own 20.3 against 20.5 ms; its time is
 ``do_mpc_ms``, ``do_mpc_ratio`` = p50(do_mpc_ms) / p50(total_ms) (the whole planning step against
 ``make_step``) and ``do_mpc_solve_ratio`` = p50(do_mpc_ms) / p50(solve_ms) (the solve alone, which is all
 ``make_step`` does). The first planning call of a case
@@ -145,9 +151,12 @@ def speed_scenario(
     return load_config(base, overrides)
 
 
-def run_case(scenario: ScenarioConfig, *, do_mpc: bool = True, progress: bool = False) -> dict[str, Any]:
+def run_case(
+    scenario: ScenarioConfig, *, do_mpc: bool = True, progress: bool = False, interleave: bool = False
+) -> dict[str, Any]:
     """Run one closed-loop episode of ``scenario`` and return the timing record of the case (see the
-    module docstring). The do-mpc reference runs at every step on the planner's problem of that step."""
+    module docstring). The do-mpc reference solves the planner's problem of every step: after the episode
+    (default) or, with ``interleave``, right after the planner at each step."""
     from riskmpc.planning.planner import Planner
     from riskmpc.world.simulator import World
 
@@ -157,7 +166,7 @@ def run_case(scenario: ScenarioConfig, *, do_mpc: bool = True, progress: bool = 
     ref = None
     obs, _ = world.reset(seed=cfg.seed)
     t0 = time.perf_counter()
-    first = planner.plan(obs)  # builds (and possibly compiles) the solver: excluded from the percentiles
+    planner.plan(obs)  # builds (and possibly compiles) the solver: excluded from the percentiles
     build_ms = (time.perf_counter() - t0) * 1e3
     wait = getattr(planner.solver, "wait_until_compiled", None)
     if callable(wait):
@@ -167,13 +176,15 @@ def run_case(scenario: ScenarioConfig, *, do_mpc: bool = True, progress: bool = 
 
         t0 = time.perf_counter()
         ref = DoMpcReference(cfg.planner, obstacles=len(cfg.world.moving_obstacles))
-        ref.step(planner._problem(obs, first.prediction))
+        assert planner.last_problem is not None
+        ref.step(planner.last_problem)
         ref_build_ms = (time.perf_counter() - t0) * 1e3
         ref.reset()
     planner.reset()
     obs, _ = world.reset(seed=cfg.seed)
     times: dict[str, list[float]] = {k: [] for k in PARTS}
     ref_ms: list[float] = []
+    problems: list[Any] = []  # ProblemData of every step, for the do-mpc reference
     report_ms: list[float] = []
     iterations: list[float] = []
     statuses: Counter[str] = Counter()
@@ -192,13 +203,19 @@ def run_case(scenario: ScenarioConfig, *, do_mpc: bool = True, progress: bool = 
         iterations.append(float(d.get("iterations", 0)))
         statuses[result.status.value] += 1
         if ref is not None:
-            _, ms = ref.step(planner._problem(obs, result.prediction))
-            ref_ms.append(ms)
+            assert planner.last_problem is not None
+            if interleave:
+                ref_ms.append(ref.step(planner.last_problem)[1])
+            else:
+                problems.append(planner.last_problem)
         obs, _, _, _, info = world.step(result.control)
         collisions += int(bool(info["collision"]))
         min_clearance = min(min_clearance, float(info["clearance"]))
         bar.update(1)
     bar.close()
+    if ref is not None and problems:
+        for data in tqdm(problems, desc=f"{cfg.name} do-mpc", disable=not progress, leave=False, unit="step"):
+            ref_ms.append(ref.step(data)[1])
     case: dict[str, Any] = {
         "obstacles": len(cfg.world.moving_obstacles),
         "solver": cfg.planner.solver.type,
@@ -206,6 +223,7 @@ def run_case(scenario: ScenarioConfig, *, do_mpc: bool = True, progress: bool = 
         "steps": cfg.steps,
         "influence_distance": cfg.planner.risk.influence_distance,
         "max_solve_ms": cfg.planner.solver.max_solve_ms,
+        "do_mpc_schedule": None if ref is None else ("interleaved" if interleave else "after"),
     }
     for k in PARTS:
         case[k] = percentiles(times[k])
@@ -243,6 +261,7 @@ def bench_speed(
     progress: bool = False,
     profile: str = "paper",
     max_solve_ms: float | None = None,
+    interleave: bool = False,
 ) -> dict[str, Any]:
     """Every (solver, predictor, obstacle count) case; returns ``{"cases": [...], "meta": {...}}``.
     ``threads``: BLAS/torch threads for the run (``limit_threads``; None leaves them as they are)."""
@@ -269,7 +288,7 @@ def bench_speed(
             for n in obstacles:
                 sc = speed_scenario(n, steps=steps, seed=seed, solver=solver, predictor=predictor, model=model,
                                     codegen=codegen, profile=profile, max_solve_ms=max_solve_ms)
-                cases.append(run_case(sc, do_mpc=do_mpc, progress=progress))
+                cases.append(run_case(sc, do_mpc=do_mpc, progress=progress, interleave=interleave))
     meta["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     meta["wall_time_s"] = time.perf_counter() - t0
     return {"cases": cases, "meta": meta}
@@ -368,6 +387,7 @@ def _cmd_bench_speed(args: argparse.Namespace) -> int:
         do_mpc=not args.no_do_mpc, model=args.model, codegen=not args.no_codegen,
         threads=args.threads if args.threads > 0 else None,
         progress=not (args.quiet or args.json), profile=args.profile, max_solve_ms=args.max_solve_ms,
+        interleave=args.interleave_do_mpc,
     )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -408,6 +428,9 @@ def add_bench_speed_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="solver time budget per step in ms (default: the planner's; 250, or 2000 with "
                         "--profile benchmark)")
     p.add_argument("--no-do-mpc", action="store_true", help="skip the do-mpc reference")
+    p.add_argument("--interleave-do-mpc", action="store_true",
+                   help="run do-mpc right after the planner at every step (default: after the episode, on the "
+                        "recorded problems; interleaving slows both by evicting each other from the caches)")
     p.add_argument("--threads", type=int, default=1,
                    help="BLAS/torch threads during the run (default 1; 0 leaves the libraries' defaults)")
     p.add_argument("--no-codegen", action="store_true",

@@ -234,6 +234,9 @@ class Planner:
         self.predictor = predictor if predictor is not None else make_predictor(cfg)
         self.solver = solver if solver is not None else make_solver(cfg)
         self.grid = OccupancyGridMap(cfg.grid)
+        #: the problem data (33) of the latest ``plan`` (its state, prediction, static points and grid), for
+        #: diagnostics and for running another solver on the same problem (``riskmpc bench-speed``)
+        self.last_problem: ProblemData | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -294,6 +297,7 @@ class Planner:
         if obs.scan is not None:
             self.grid.update(obs.scan)
         data = self._problem(obs, prediction)
+        self.last_problem = data
         map_ms = (time.perf_counter() - t0) * 1e3
 
         attempts: list[dict[str, Any]] = []
