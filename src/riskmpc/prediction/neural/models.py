@@ -59,6 +59,40 @@ def history_features(positions: Tensor, scale: Tensor | float) -> Tensor:
     return torch.cat([disp, rel], dim=-1) / scale
 
 
+def _check_positions(positions: Tensor, obs_length: int) -> None:
+    if positions.ndim != 3 or positions.shape[1] != obs_length or positions.shape[2] != 2:
+        raise ValueError(f"positions must have shape (B, {obs_length}, 2), got {tuple(positions.shape)}")
+
+
+def _encode(arch: str, encoder: nn.Module, feats: Tensor) -> Tensor:
+    """The history code: the MLP's output, or the recurrent encoder's last hidden state."""
+    if arch == "mlp":
+        return encoder(feats)
+    out, _ = encoder(feats)
+    return out[:, -1]
+
+
+def _pool_neighbours(
+    social: nn.Module, width: int, positions: Tensor, neighbours: Tensor | None, mask: Tensor | None,
+    position_scale: Tensor | float, displacement_scale: Tensor | float,
+) -> Tensor:
+    """Social pooling (see the module docstring): the max over the present neighbours of ``social`` applied to
+    [(q - p_last) / position_scale, (q - q_prev - d_{h-1}) / displacement_scale, 1 / (1 + |q - p_last|)];
+    (B, width) zeros without neighbours."""
+    b = positions.shape[0]
+    if neighbours is None or neighbours.shape[1] == 0:
+        return positions.new_zeros((b, width))
+    if neighbours.ndim != 4 or neighbours.shape[0] != b or neighbours.shape[2:] != (2, 2):
+        raise ValueError(f"neighbours must have shape ({b}, K, 2, 2), got {tuple(neighbours.shape)}")
+    rel = neighbours[:, :, 1] - positions[:, -1][:, None]
+    rel_disp = (neighbours[:, :, 1] - neighbours[:, :, 0]) - (positions[:, -1] - positions[:, -2])[:, None]
+    dist = torch.linalg.vector_norm(rel, dim=-1, keepdim=True)
+    emb = social(torch.cat([rel / position_scale, rel_disp / displacement_scale, 1.0 / (1.0 + dist)], dim=-1))
+    if mask is not None:
+        emb = emb.masked_fill(~mask[..., None], 0.0)  # embeddings are >= 0 (ReLU): 0 is neutral for max
+    return emb.max(dim=1).values
+
+
 def covariance_from_cholesky(chol: Tensor) -> Tensor:
     """Sigma = L L^T for (..., 2, 2) lower-triangular L."""
     return chol @ chol.transpose(-1, -2)
@@ -163,24 +197,8 @@ class TrajectoryModel(nn.Module):
 
     def _social_code(self, positions: Tensor, neighbours: Tensor | None, mask: Tensor | None) -> Tensor:
         assert self.social is not None
-        b = positions.shape[0]
-        if neighbours is None or neighbours.shape[1] == 0:
-            return positions.new_zeros((b, self.hidden))
-        if neighbours.ndim != 4 or neighbours.shape[0] != b or neighbours.shape[2:] != (2, 2):
-            raise ValueError(f"neighbours must have shape ({b}, K, 2, 2), got {tuple(neighbours.shape)}")
-        if mask is None:
-            mask = torch.ones(neighbours.shape[:2], dtype=torch.bool, device=positions.device)
-        last = positions[:, -1]
-        own = positions[:, -1] - positions[:, -2]
-        rel = neighbours[:, :, 1] - last[:, None]
-        rel_disp = (neighbours[:, :, 1] - neighbours[:, :, 0]) - own[:, None]
-        dist = torch.linalg.vector_norm(rel, dim=-1, keepdim=True)
-        feats = torch.cat(
-            [rel / self.neighbour_scale, rel_disp / self.displacement_scale, 1.0 / (1.0 + dist)], dim=-1
-        )
-        emb = self.social(feats)
-        emb = emb.masked_fill(~mask[..., None], 0.0)  # embeddings are >= 0 (ReLU): 0 is neutral for max
-        return emb.max(dim=1).values
+        return _pool_neighbours(self.social, self.hidden, positions, neighbours, mask,
+                                self.neighbour_scale, self.displacement_scale)
 
     def forward(
         self, positions: Tensor, neighbours: Tensor | None = None, mask: Tensor | None = None
@@ -188,16 +206,9 @@ class TrajectoryModel(nn.Module):
         """(B, h, 2) positions in m (and, for a social model, neighbours (B, K, 2, 2) in m with a (B, K)
         boolean mask) -> (mean offsets (B, N_p, 2), Cholesky factors (B, N_p, 2, 2)), both in units of
         displacement_scale; the offsets are relative to the last observed position."""
-        if positions.ndim != 3 or positions.shape[1] != self.obs_length or positions.shape[2] != 2:
-            raise ValueError(
-                f"positions must have shape (B, {self.obs_length}, 2), got {tuple(positions.shape)}"
-            )
+        _check_positions(positions, self.obs_length)
         feats = history_features(positions, self.displacement_scale)
-        if self.arch == "mlp":
-            code = self.encoder(feats)
-        else:
-            out, _ = self.encoder(feats)
-            code = out[:, -1]
+        code = _encode(self.arch, self.encoder, feats)
         if self.social is not None:
             code = torch.cat([code, self._social_code(positions, neighbours, mask)], dim=-1)
         mean = self.head(code).view(-1, self.pred_length, 2)
@@ -417,30 +428,13 @@ class FusedEnsemble(nn.Module):
     ) -> tuple[Tensor, Tensor]:
         """As ``EnsembleModel.predict`` (``TrajectoryModel.predict`` for one member): mixture mean (B, N_p, 2)
         in m and covariance (B, N_p, 2, 2) in m^2."""
-        if positions.ndim != 3 or positions.shape[1] != self.obs_length or positions.shape[2] != 2:
-            raise ValueError(f"positions must have shape (B, {self.obs_length}, 2), got {tuple(positions.shape)}")
+        _check_positions(positions, self.obs_length)
         b, m_count, p = positions.shape[0], self.members, self.pred_length
-        disp = positions[:, 1:] - positions[:, :-1]
-        feats = torch.cat([disp, positions[:, 1:] - positions[:, -1:]], dim=-1)  # unscaled (m)
-        if self.arch == "mlp":
-            code = self.encoder(feats)
-        else:
-            out, _ = self.encoder(feats)
-            code = out[:, -1]
+        feats = history_features(positions, 1.0)  # unscaled (m): the scales are in the first weights
+        disp = feats[..., :2]
+        code = _encode(self.arch, self.encoder, feats)
         if self.social is not None:
-            if neighbours is None or neighbours.shape[1] == 0:
-                pooled = code.new_zeros(code.shape)
-            else:
-                if neighbours.ndim != 4 or neighbours.shape[0] != b or neighbours.shape[2:] != (2, 2):
-                    raise ValueError(f"neighbours must have shape ({b}, K, 2, 2), got {tuple(neighbours.shape)}")
-                last = positions[:, -1]
-                rel = neighbours[:, :, 1] - last[:, None]
-                rel_disp = (neighbours[:, :, 1] - neighbours[:, :, 0]) - disp[:, -1][:, None]
-                close = 1.0 / (1.0 + torch.linalg.vector_norm(rel, dim=-1, keepdim=True))
-                emb = self.social(torch.cat([rel, rel_disp, close], dim=-1))
-                if mask is not None:
-                    emb = emb.masked_fill(~mask[..., None], 0.0)  # embeddings are >= 0: 0 is neutral for max
-                pooled = emb.max(dim=1).values
+            pooled = _pool_neighbours(self.social, code.shape[1], positions, neighbours, mask, 1.0, 1.0)
             code = torch.cat([code, pooled], dim=-1)
         s = self.scale.view(1, m_count, 1, 1)
         mean = self.head(code).view(b, m_count, p, 2) * s  # offsets in m
