@@ -29,6 +29,7 @@ __all__ = [
     "Weights",
     "builtin_scenarios",
     "load_config",
+    "merge_tables",
 ]
 
 
@@ -260,7 +261,7 @@ def load_config(name_or_path: str | Path, overrides: dict[str, Any] | None = Non
     (e.g. ``{"planner": {"solver": {"type": "sampling"}}}``)."""
     data, source = _read_source(name_or_path)
     if overrides:
-        data = _merge(data, overrides)
+        data = merge_tables(data, overrides)
     return validate_scenario(data, source)
 
 
@@ -273,20 +274,19 @@ def validate_scenario(data: dict[str, Any], source: str = "<dict>") -> Any:
 
 def planner_config(data: dict[str, Any] | None = None, **kwargs: Any) -> PlannerConfig:
     """Build a validated ``PlannerConfig`` from a dict and/or keyword arguments."""
-    merged = _merge(dict(data or {}), kwargs)
+    merged = merge_tables(dict(data or {}), kwargs)
     try:
         return PlannerConfig.model_validate(merged)
     except ValidationError as err:
         raise ConfigError(format_validation_error(err, "planner")) from None
 
 
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+def merge_tables(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """Deep merge of ``over`` onto a copy of ``base``: tables (dicts) merge key by key, everything else
+    replaces. How overrides apply to a scenario or planner configuration."""
     out = dict(base)
     for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
-        else:
-            out[k] = v
+        out[k] = merge_tables(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
 
 

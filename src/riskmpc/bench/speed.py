@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from riskmpc.config import ScenarioConfig, load_config
+from riskmpc.config import ScenarioConfig, load_config, merge_tables
 from riskmpc.metrics import percentiles
 
 __all__ = ["add_bench_speed_parser", "bench_speed", "format_table", "plot_speed", "run_case", "speed_scenario"]
@@ -143,9 +143,9 @@ def speed_scenario(
         "planner": {"solver": {"type": solver, "codegen": codegen}, "predictor": predictor_over},
     }
     if profile == "benchmark":
-        from riskmpc.bench.suites import _merge, load_suite
+        from riskmpc.bench.suites import load_suite
 
-        overrides["planner"] = _merge(load_suite("paper").scenario.get("planner", {}), overrides["planner"])
+        overrides["planner"] = merge_tables(load_suite("paper").scenario.get("planner", {}), overrides["planner"])
     if max_solve_ms is not None:
         overrides["planner"]["solver"]["max_solve_ms"] = float(max_solve_ms)
     return load_config(base, overrides)

@@ -49,7 +49,14 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from riskmpc.config import ConfigError, ScenarioConfig, format_validation_error, load_config, validate_scenario
+from riskmpc.config import (
+    ConfigError,
+    ScenarioConfig,
+    format_validation_error,
+    load_config,
+    merge_tables,
+    validate_scenario,
+)
 
 __all__ = [
     "CrossingParams",
@@ -285,14 +292,6 @@ def load_suite(name_or_path: str | Path, overrides: dict[str, Any] | None = None
 
 
 # --------------------------------------------------------------------------- generation
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    """Deep merge of ``over`` onto a copy of ``base`` (tables merge, everything else replaces)."""
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
 @functools.lru_cache(maxsize=8)
 def _base(base: str) -> dict[str, Any]:
     return load_config(base).model_dump(mode="python")
@@ -306,10 +305,10 @@ def _scenario(spec: SuiteSpec, seed: int, world: dict[str, Any]) -> ScenarioConf
     d["seed"] = int(seed)
     d["steps"] = spec.steps
     d["stop_at_goal"] = True
-    d["world"] = _merge(d["world"], world)
-    d["planner"] = _merge(d["planner"], {"grid": {"origin": (0.0, 0.0), "size": tuple(d["world"]["size"])}})
+    d["world"] = merge_tables(d["world"], world)
+    d["planner"] = merge_tables(d["planner"], {"grid": {"origin": (0.0, 0.0), "size": tuple(d["world"]["size"])}})
     if spec.scenario:
-        d = _merge(d, spec.scenario)
+        d = merge_tables(d, spec.scenario)
     return validate_scenario(d, f"suite {spec.name!r}, seed {seed}")
 
 
