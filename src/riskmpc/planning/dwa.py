@@ -47,7 +47,7 @@ import numpy as np
 from riskmpc.config import PlannerConfig
 from riskmpc.dynamics import UnicycleParams, rollout
 from riskmpc.mapping.occupancy import OccupancyGridMap
-from riskmpc.planning.planner import perceived_static_points, scan_points
+from riskmpc.planning.planner import perceive, perceived_static_points, scan_points
 from riskmpc.planning.problem import ProblemData, aggregate_risk
 from riskmpc.planning.solvers import clip_controls
 from riskmpc.prediction.cv import StaticPredictor
@@ -186,21 +186,14 @@ class DWAPlanner:
             raise ValueError(f"DWAPlanner.plan needs an Observation, got {type(obs).__name__}")
         cfg, s = self.cfg, self.settings
         t_start = time.perf_counter()
+        prediction, self.grid, predict_ms, map_ms = perceive(obs, self.predictor, self.grid, cfg)
         t0 = time.perf_counter()
-        prediction = self.predictor.predict(list(obs.tracks), cfg.prediction_horizon, cfg.dt, now=obs.time)
-        predict_ms = (time.perf_counter() - t0) * 1e3
-
-        t0 = time.perf_counter()
-        if obs.occupancy is not None:
-            self.grid = OccupancyGridMap.from_grid(obs.occupancy, cfg.grid)
-        if obs.scan is not None:
-            self.grid.update(obs.scan)
         x0 = obs.robot.as_array()
         goal = np.asarray(obs.goal, dtype=float)
         n = self.horizon
         reach = max(abs(x0[3]), cfg.v_max, abs(cfg.v_min)) * n * cfg.dt + cfg.robot_radius + 1.0
         centres, radii = self._obstacles(obs, x0, reach)
-        map_ms = (time.perf_counter() - t0) * 1e3
+        map_ms += (time.perf_counter() - t0) * 1e3
 
         t0 = time.perf_counter()
         v_grid, w_grid = self.window(x0)

@@ -46,7 +46,9 @@ from riskmpc.types import (
     Track,
 )
 
-__all__ = ["Planner", "PlanningError", "make_predictor", "perceived_static_points", "scan_points", "static_points"]
+__all__ = [
+    "Planner", "PlanningError", "make_predictor", "perceive", "perceived_static_points", "scan_points", "static_points",
+]
 
 
 class PlanningError(RuntimeError):
@@ -200,6 +202,22 @@ def static_points(
     return pts
 
 
+def perceive(
+    obs: Observation, predictor: Predictor, grid: OccupancyGridMap, cfg: PlannerConfig
+) -> tuple[Prediction, OccupancyGridMap, float, float]:
+    """The perception half of a planning step, shared by the MPC and DWA: the prediction (10)-(14) of every
+    track over the horizon, and the occupancy grid (15), replaced by the observation's grid when it carries
+    one and updated with its scan. Returns (prediction, grid, predict_ms, grid_ms)."""
+    t0 = time.perf_counter()
+    prediction = predictor.predict(list(obs.tracks), cfg.prediction_horizon, cfg.dt, now=obs.time)
+    t1 = time.perf_counter()
+    if obs.occupancy is not None:
+        grid = OccupancyGridMap.from_grid(obs.occupancy, cfg.grid)
+    if obs.scan is not None:
+        grid.update(obs.scan)
+    return prediction, grid, (t1 - t0) * 1e3, (time.perf_counter() - t1) * 1e3
+
+
 def perceived_static_points(obs: Observation, grid: OccupancyGrid, cfg: PlannerConfig) -> tuple[FloatArray, FloatArray]:
     """The static obstacle points (M, 2) and radii (M,) a planner treats as obstacles at ``obs``: occupied
     cells of ``grid`` (memory of what is out of view; a cell centre stands for a surface up to half a cell
@@ -287,18 +305,11 @@ class Planner:
             raise ValueError(f"Planner.plan needs an Observation, got {type(obs).__name__}")
         cfg = self.cfg
         t_start = time.perf_counter()
+        prediction, self.grid, predict_ms, map_ms = perceive(obs, self.predictor, self.grid, cfg)
         t0 = time.perf_counter()
-        prediction = self.predictor.predict(list(obs.tracks), cfg.prediction_horizon, cfg.dt, now=obs.time)
-        predict_ms = (time.perf_counter() - t0) * 1e3
-
-        t0 = time.perf_counter()
-        if obs.occupancy is not None:
-            self.grid = OccupancyGridMap.from_grid(obs.occupancy, cfg.grid)
-        if obs.scan is not None:
-            self.grid.update(obs.scan)
         data = self._problem(obs, prediction)
         self.last_problem = data
-        map_ms = (time.perf_counter() - t0) * 1e3
+        map_ms += (time.perf_counter() - t0) * 1e3
 
         attempts: list[dict[str, Any]] = []
         status = PlanStatus.SOLVED
