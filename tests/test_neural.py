@@ -28,6 +28,7 @@ from riskmpc.prediction.neural.models import (
     ARCHITECTURES,
     EnsembleModel,
     FusedEnsemble,
+    ModelFingerprint,
     TrajectoryModel,
     build_model,
     covariance_from_cholesky,
@@ -87,10 +88,11 @@ def test_ensemble_is_the_mixture_of_its_members(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("arch", ARCHITECTURES)
-@pytest.mark.parametrize(("members", "layers", "neighbours", "cv_residual"),
-                         [(1, 1, 0, True), (3, 1, 3, True), (2, 2, 3, False), (3, 2, 0, True)])
+@pytest.mark.parametrize(("members", "layers", "neighbours", "cv_residual", "batch"),
+                         [(1, 1, 0, True, 5), (3, 1, 3, True, 5), (2, 2, 3, False, 5), (3, 3, 0, True, 5),
+                          (2, 3, 1, True, 1)])
 def test_fused_ensemble_predicts_like_its_members(arch: str, members: int, layers: int, neighbours: int,
-                                                  cv_residual: bool) -> None:
+                                                  cv_residual: bool, batch: int) -> None:
     torch.manual_seed(5)
     models = [
         TrajectoryModel(arch, 6, 4, hidden=12, layers=layers, displacement_scale=0.2 + 0.3 * k,
@@ -103,10 +105,11 @@ def test_fused_ensemble_predicts_like_its_members(arch: str, members: int, layer
                 p.add_(0.3 * torch.randn_like(p))
     model = models[0] if members == 1 else EnsembleModel(models)
     fused = FusedEnsemble(model)
-    x = torch.cumsum(torch.randn(5, 6, 2) * 0.4, dim=1) + 3.0
-    nb = x[:, -1][:, None, None, :] + torch.randn(5, 3, 2, 2)
-    mask = torch.rand(5, 3) > 0.4
-    cases = [(None, None), (nb, mask), (nb, None), (nb[:, :0], mask[:, :0])] if neighbours else [(None, None)]
+    x = torch.cumsum(torch.randn(batch, 6, 2) * 0.4, dim=1) + 3.0
+    nb = x[:, -1][:, None, None, :] + torch.randn(batch, neighbours, 2, 2)
+    mask = torch.rand(batch, neighbours) > 0.4
+    cases = [(None, None), (nb, mask), (nb, None), (nb[:, :0], mask[:, :0]), (nb, torch.zeros_like(mask))]
+    cases = cases if neighbours else [(None, None)]
     for n_in, m_in in cases:
         want = model.predict(x, n_in, m_in)
         got = fused.predict(x, n_in, m_in)
@@ -121,8 +124,10 @@ def test_members_of_other_widths_are_not_fused_and_the_predictor_still_works() -
     torch.manual_seed(6)
     ens = EnsembleModel([TrajectoryModel("gru", 4, 3, hidden=8), TrajectoryModel("gru", 4, 3, hidden=6)])
     assert not FusedEnsemble.fusable(ens)
-    with pytest.raises(ValueError, match="differ"):
+    with pytest.raises(ValueError, match="same arch"):
         FusedEnsemble(ens)
+    nested = EnsembleModel([TrajectoryModel("gru", 4, 3, hidden=8), ens])  # type: ignore[list-item]
+    assert not FusedEnsemble.fusable(nested)
     pred = NeuralPredictor(ens, {"dt": 0.4})
     out = pred.predict([_track(0, 30), _track(1, 25)], 3, 0.4)
     assert out.sources == ("gru", "gru")
@@ -132,15 +137,51 @@ def test_members_of_other_widths_are_not_fused_and_the_predictor_still_works() -
 
 
 def test_predictor_follows_weights_changed_after_construction() -> None:
-    pred = _predictor()
-    tr = [_track(0, 30), _track(1, 25)]
-    before = pred.predict(tr, 4, 0.4).mean
+    """The fused copy follows every way of changing the model: in place, new objects, members, scales."""
     torch.manual_seed(9)
-    other = TrajectoryModel(**pred.model.config())
-    pred.model.load_state_dict(other.state_dict())  # in place: the fused copy must follow
-    after = pred.predict(tr, 4, 0.4).mean
-    assert not np.allclose(before, after)
-    np.testing.assert_allclose(after, NeuralPredictor(other, pred.metadata).predict(tr, 4, 0.4).mean, rtol=1e-5)
+    members = [TrajectoryModel("gru", 5, 4, hidden=8, neighbours=2).eval() for _ in range(2)]
+    pred = NeuralPredictor(EnsembleModel(members), {"dt": 0.4})
+    tr = [_track(0, 30), _track(1, 25), _track(2, 28, v=(0.3, 0.8))]
+
+    def reference() -> np.ndarray:  # what the unfused model predicts now
+        fresh = NeuralPredictor(pred.model, pred.metadata)
+        fresh._fused_of = ModelFingerprint(pred.model)  # no fused copy: the model's own predict
+        fresh._fused = None
+        return fresh.predict(tr, 4, 0.4).mean
+
+    def check(label: str) -> None:
+        np.testing.assert_allclose(pred.predict(tr, 4, 0.4).mean, reference(), rtol=1e-5, atol=1e-6, err_msg=label)
+
+    check("start")
+    seen = pred.predict(tr, 4, 0.4).mean
+    other = TrajectoryModel("gru", 5, 4, hidden=8, neighbours=2)
+    members[0].load_state_dict(other.state_dict())  # in place
+    check("load_state_dict")
+    with torch.no_grad():
+        members[1].head[-1].bias.add_(0.5)  # in place
+    check("in-place edit")
+    members[0].head[-1].weight = torch.nn.Parameter(torch.randn_like(members[0].head[-1].weight))
+    check("new Parameter")
+    members[1].displacement_scale = torch.tensor(2.5)
+    check("new buffer")
+    members[1].neighbour_scale = 5.0
+    check("scale attribute")
+    pred.model.members[0] = TrajectoryModel("gru", 5, 4, hidden=8, neighbours=2).eval()
+    check("member replaced")
+    pred.model = TrajectoryModel("gru", 5, 4, hidden=8, neighbours=2).eval()
+    check("model replaced")
+    assert not np.allclose(seen, pred.predict(tr, 4, 0.4).mean)
+
+
+def test_predictor_of_a_model_made_in_inference_mode() -> None:
+    with torch.inference_mode():
+        model = TrajectoryModel("gru", 5, 4, hidden=8).eval()
+    pred = NeuralPredictor(model, {"dt": 0.4})
+    out = pred.predict([_track(0, 30)], 4, 0.4)
+    assert out.sources == ("gru",) and isinstance(pred._inference_model(), FusedEnsemble)
+    hist = torch.as_tensor(pred.histories([_track(0, 30)])[0], dtype=torch.float32)
+    mean, _ = model.predict(hist - hist[:, -1:])
+    np.testing.assert_allclose(out.mean[0], _track(0, 30).positions[-1] + mean[0].numpy(), rtol=1e-5)
 
 
 @settings(max_examples=25, deadline=None)

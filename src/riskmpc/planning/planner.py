@@ -258,8 +258,10 @@ class Planner:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the warm start, the previous control and the occupancy grid (a new episode)."""
+        """Forget the warm start, the previous control, the occupancy grid and the last problem (a new
+        episode)."""
         self._prev: SolveOutput | None = None
+        self.last_problem = None
         self._u_prev = np.zeros(2)
         self.grid.reset()
 

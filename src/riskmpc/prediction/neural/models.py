@@ -38,6 +38,7 @@ __all__ = [
     "AnyModel",
     "EnsembleModel",
     "FusedEnsemble",
+    "ModelFingerprint",
     "TrajectoryModel",
     "build_model",
     "covariance_from_cholesky",
@@ -288,8 +289,44 @@ class EnsembleModel(nn.Module):
 AnyModel = TrajectoryModel | EnsembleModel
 
 
-def _members(model: AnyModel) -> list[TrajectoryModel]:
-    return [m for m in model.members if isinstance(m, TrajectoryModel)] if isinstance(model, EnsembleModel) else [model]
+def _members(model: AnyModel) -> list[nn.Module]:
+    return list(model.members) if isinstance(model, EnsembleModel) else [model]
+
+
+def _version(t: Tensor) -> int:
+    try:
+        return int(t._version)
+    except RuntimeError:  # an inference tensor (made under torch.inference_mode) has no version counter
+        return -1
+
+
+class ModelFingerprint:
+    """What a copy of ``model``'s weights depends on: the model object, every submodule, parameter and buffer
+    object in its place, each tensor's in-place version counter (advanced by ``load_state_dict``, optimiser
+    steps and any in-place edit) and each member's constructor arguments (``config()``: the scales).
+    ``matches(model)`` is True while none of these changed; it costs microseconds."""
+
+    def __init__(self, model: AnyModel) -> None:
+        self.model = model
+        self._slots: list[tuple[dict[str, Any], str, Any]] = []
+        for mod in model.modules():
+            for table in (mod._modules, mod._parameters, mod._buffers):
+                self._slots.extend((table, k, v) for k, v in table.items())
+        self._tensors = [v for _, _, v in self._slots if isinstance(v, Tensor)]
+        self._versions = [_version(t) for t in self._tensors]
+        self._configs = self._member_configs(model)
+
+    @staticmethod
+    def _member_configs(model: AnyModel) -> list[Any]:
+        return [m.config() if isinstance(m, TrajectoryModel) else None for m in _members(model)]
+
+    def matches(self, model: AnyModel) -> bool:
+        return (
+            model is self.model
+            and all(table.get(k) is v for table, k, v in self._slots)
+            and [_version(t) for t in self._tensors] == self._versions
+            and self._member_configs(model) == self._configs
+        )
 
 
 class FusedEnsemble(nn.Module):
@@ -303,7 +340,7 @@ class FusedEnsemble(nn.Module):
     times the arithmetic of the members', so the gain shrinks with more members).
 
     Built from a trained model (``FusedEnsemble(model)``); the weights are copies (``NeuralPredictor``
-    rebuilds it when the model's weights change). Members must share their architecture, width, depth,
+    rebuilds it when ``ModelFingerprint`` says the model changed). Members must share their architecture, width, depth,
     ``cv_residual`` and neighbours (``fusable`` says whether they do)."""
 
     scale: Tensor  # registered buffer (M,): the members' displacement scales, m
@@ -312,9 +349,12 @@ class FusedEnsemble(nn.Module):
 
     def __init__(self, model: AnyModel) -> None:
         super().__init__()
-        members = _members(model)
         if not self.fusable(model):
-            raise ValueError("ensemble members differ in arch, hidden, layers, cv_residual or neighbours")
+            raise ValueError(
+                "ensemble members must all be TrajectoryModels of the same arch, hidden, layers, cv_residual and "
+                "neighbours to be fused"
+            )
+        members = [m for m in _members(model) if isinstance(m, TrajectoryModel)]
         first = members[0]
         m_count, h = len(members), first.hidden
         wide = m_count * h
@@ -410,16 +450,17 @@ class FusedEnsemble(nn.Module):
 
         self.head = head("head")
         self.cov_head = head("cov_head")
-        self.neighbour_scale = first.neighbour_scale
         self.eval()
 
     @staticmethod
     def fusable(model: AnyModel) -> bool:
-        """Whether the members share everything the fused layers need (arch, hidden, layers, cv_residual,
-        neighbours)."""
+        """Whether every member is a ``TrajectoryModel`` and they share everything the fused layers need
+        (arch, hidden, layers, cv_residual, neighbours)."""
         members = _members(model)
+        if not all(isinstance(m, TrajectoryModel) for m in members):
+            return False
         keys = {(m.arch, m.hidden, m.layers, m.cv_residual, m.neighbours, m.obs_length, m.pred_length)
-                for m in members}
+                for m in members if isinstance(m, TrajectoryModel)}
         return len(keys) == 1
 
     @torch.no_grad()

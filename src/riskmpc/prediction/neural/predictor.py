@@ -36,7 +36,7 @@ import torch
 
 from riskmpc.prediction.base import Predictor
 from riskmpc.prediction.neural.checkpoint import load_checkpoint
-from riskmpc.prediction.neural.models import AnyModel, EnsembleModel, FusedEnsemble, TrajectoryModel
+from riskmpc.prediction.neural.models import AnyModel, EnsembleModel, FusedEnsemble, ModelFingerprint, TrajectoryModel
 from riskmpc.types import FloatArray, Prediction, Track
 
 __all__ = ["FALLBACK_SOURCE", "PROTOCOLS", "NeuralPredictor", "shipped_model_path"]
@@ -125,8 +125,7 @@ class NeuralPredictor:
             raise ValueError(f"min_std must be positive and finite, got {min_std!r}")
         self.model = model.eval()
         self._fused: FusedEnsemble | None = None
-        self._fused_of: tuple[int, list[torch.Tensor], bool] | None = None  # id(model), its tensors, fusable
-        self._fused_key: tuple[int, ...] = ()
+        self._fused_of: ModelFingerprint | None = None
         self.metadata = metadata
         self.model_dt = float(dt)
         self.obs_length = model.obs_length
@@ -228,20 +227,13 @@ class NeuralPredictor:
 
     def _inference_model(self) -> AnyModel | FusedEnsemble:
         """The members fused into one network (``FusedEnsemble``: the same numbers with one call per layer),
-        rebuilt whenever a weight of ``self.model`` changed (each tensor's in-place version counter, which
-        ``load_state_dict`` and optimiser steps advance) or the model was replaced; the model itself when its
-        members cannot be fused."""
+        rebuilt whenever ``self.model`` changed (``ModelFingerprint``: replaced, a weight edited in place or
+        replaced, a member swapped, a scale changed); the model itself when its members cannot be fused."""
         model = self.model
-        if self._fused_of is None or self._fused_of[0] != id(model):
-            tensors = list(model.parameters()) + list(model.buffers())
-            self._fused_of, self._fused = (id(model), tensors, FusedEnsemble.fusable(model)), None
-        _, tensors, fusable = self._fused_of
-        if not fusable:
-            return model
-        key = tuple(t._version for t in tensors)
-        if self._fused is None or key != self._fused_key:
-            self._fused, self._fused_key = FusedEnsemble(model), key
-        return self._fused
+        if self._fused_of is None or not self._fused_of.matches(model):
+            self._fused = FusedEnsemble(model) if FusedEnsemble.fusable(model) else None
+            self._fused_of = ModelFingerprint(model)
+        return self._fused if self._fused is not None else model
 
     def _map_times(
         self, offsets: FloatArray, cov: FloatArray, tau: FloatArray
