@@ -17,7 +17,7 @@ from riskmpc.config import load_config, planner_config
 from riskmpc.mapping.risk_map import risk_map
 from riskmpc.planning import risk as rk
 from riskmpc.planning.planner import Planner
-from riskmpc.planning.problem import MapRiskTable, map_gaussian_nodes, map_risk_exact
+from riskmpc.planning.problem import MapRiskTable, ProblemData, map_gaussian_nodes, map_risk_exact
 from riskmpc.planning.solvers import (
     FatropSolver,
     IpoptSolver,
@@ -234,6 +234,37 @@ def test_time_budget_returns_a_usable_plan_with_its_status(solver_type):
         assert r.status is PlanStatus.TIME_LIMIT
         assert all("best rollout" in a["message"] for a in r.diagnostics["attempts"])
     assert 0.0 <= r.control.v <= cfg.v_max and abs(r.control.w) <= cfg.w_max
+
+
+def test_time_limited_fallback_brakes_when_the_plans_drive_into_an_obstacle():
+    """A solve out of iterations falls back to the cheapest dynamically feasible rollout by the exact cost:
+    with a person standing 1.5 m ahead and the warm start and iterate driving on at full speed, braking
+    (which keeps the safety distance) wins; with the way free, the warm start toward the goal wins."""
+    from riskmpc.planning.problem import evaluate_costs
+    from riskmpc.planning.solvers import FatropSolver, Guess
+
+    cfg = planner_config({"solver": {"type": "fatrop", "codegen": False}})
+    n = cfg.prediction_horizon
+    forward = np.tile([cfg.v_max, 0.0], (n, 1))
+    x0 = np.array([0.0, 0.0, 0.0, 0.5, 0.0])
+
+    def data(person_x: float) -> ProblemData:
+        return ProblemData(
+            x0=x0, u_prev=np.array([0.5, 0.0]), goal=np.array([10.0, 0.0]), psi_ref=0.0,
+            obs_mean=np.tile([person_x, 0.0], (1, n, 1)), obs_cov=np.tile(np.eye(2) * 1e-3, (1, n, 1, 1)),
+            obs_radius=np.array([0.3]), static_xy=np.zeros((0, 2)), static_radius=np.zeros(0),
+        )
+
+    solver = FatropSolver(cfg)
+    _, x_go = clip_controls(forward, x0, cfg)
+    guess = Guess(controls=forward, states=x_go)
+    blocked = data(1.5)
+    states, controls, how = solver._best_rollout(blocked, guess, forward.copy())
+    assert how == "brake" and np.all(controls[:, 0] == 0.0) and np.all(controls[:, 1] == 0.0)
+    assert evaluate_costs(states[None], controls[None], blocked, cfg)["safety"][0] == 0.0
+    assert evaluate_costs(x_go[None], forward[None], blocked, cfg)["safety"][0] > 0.0
+    _, _, how = solver._best_rollout(data(30.0), guess, None)
+    assert how == "warm start"
 
 
 @settings(max_examples=60, deadline=None)

@@ -41,9 +41,12 @@ previous solution.
 
 Time budget ``solver.max_solve_ms``: IPOPT stops at its wall-time limit; fatrop has none, so its iteration
 limit is lowered when the measured time per iteration says that ``max_iter`` of them would not fit. A
-solve that runs out of time or iterations returns the best dynamically feasible rollout (the iterate's
-controls or the warm start, whichever has the lower exact cost) with ``time_limited`` set, so a step never
-stalls the robot.
+solve that runs out of time or iterations returns the best dynamically feasible rollout (of the iterate's
+controls, the warm start and braking, the one with the lowest exact cost, safety penalty included) with
+``time_limited`` set, so a step never stalls the robot. Braking joined the candidates because the steps that
+run out of iterations are those near people: with fatrop capped at 15 iterations (paper suite, 600 paired
+episodes) collisions fell from 64 to 48 (41 removed, 25 added; sign test p = 0.06) and timeouts rose from 2
+to 11.
 
 ``SamplingSolver``: MPPI (Williams et al.), vectorised NumPy, evaluating the paper's exact piecewise cost
 (``riskmpc.planning.problem.evaluate_costs``); control limits (28) are enforced in the rollout by clipping.
@@ -1231,10 +1234,15 @@ class _GradientSolver:
     def _best_rollout(self, data: ProblemData, guess: Guess, controls: FloatArray | None) -> tuple[
         FloatArray, FloatArray, str
     ]:
+        """(states, controls, which) of the lowest exact cost (26)-(27) (safety penalty included) among the
+        dynamically feasible rollouts of the warm start, the iterate's controls (if finite) and braking."""
         cfg = self.cfg
         cands = [("warm start", *clip_controls(guess.controls, data.x0, cfg))]
         if controls is not None:
             cands.append(("iterate", *clip_controls(controls, data.x0, cfg)))
+        brake = np.zeros((self.n, 2))  # the planner's fallback command: stop (or v_min), w = 0
+        brake[:, 0] = 0.0 if cfg.v_min <= 0.0 <= cfg.v_max else cfg.v_min
+        cands.append(("brake", *clip_controls(brake, data.x0, cfg)))
         best = None
         for how, u, x in cands:
             total = sum(evaluate_costs(x[None], u[None], data, cfg).values())
