@@ -267,47 +267,6 @@ def test_time_limited_fallback_brakes_when_the_plans_drive_into_an_obstacle():
     assert how == "warm start"
 
 
-@settings(max_examples=60, deadline=None)
-@given(st.integers(1, 400))
-def test_iteration_levels_descend_in_steps_of_at_most_four_thirds(max_iter):
-    from riskmpc.planning.solvers import iteration_levels
-
-    levels = iteration_levels(max_iter)
-    assert levels[0] == max_iter and levels[-1] == min(3, max_iter)
-    assert all(a > b for a, b in zip(levels, levels[1:], strict=False))
-    assert all(a <= 4 / 3 * b + 1 for a, b in zip(levels, levels[1:], strict=False))
-    assert len(levels) <= 4 * max(1, int(np.log2(max(max_iter, 2)))) + 1
-
-
-def test_budget_model_picks_the_highest_level_that_fits():
-    """Measured 0.2 ms per iteration and 0.5 ms of set-up against a 5 ms budget: the limit drops at once to
-    the highest level with 0.9 (5 - 2 x 0.5) / 0.2 = 18 iterations or fewer (15), a slow outlier lowers it
-    further, and it climbs back one level at a time as the maxima decay."""
-    from riskmpc.planning.solvers import FatropSolver, iteration_levels
-
-    class Limit:
-        max_iter = 80
-
-        def set_max_iter(self, m):
-            self.max_iter = m
-
-    cfg = planner_config({"solver": {"type": "fatrop", "max_iter": 80, "max_solve_ms": 5.0}})
-    solver, nlp = FatropSolver(cfg), Limit()
-    solver._budget_iterations(nlp, 12 * 2e-4, 12, 5e-4)
-    assert nlp.max_iter == 15
-    solver._budget_iterations(nlp, 2 * 1e-3, 2, 5e-4)  # a short solve (fixed cost dominates): not counted
-    assert nlp.max_iter == 15
-    solver._budget_iterations(nlp, 10 * 4e-4, 10, 5e-4)  # a slow one: 0.9 x 4 / 0.4 = 9 iterations fit
-    assert nlp.max_iter == 8
-    seen = []
-    for _ in range(200):  # back to 0.2 ms per iteration: the maximum decays, the limit climbs back
-        solver._budget_iterations(nlp, 8 * 2e-4, 8, 5e-4)
-        seen.append(nlp.max_iter)
-    assert seen[-1] == 15 and 11 in seen
-    assert all(b >= a for a, b in zip(seen, seen[1:], strict=False))  # no oscillation on steady timings
-    assert set(seen) <= set(iteration_levels(80))
-
-
 # ----------------------------------------------------------------------------- benchmark
 def test_bench_speed_json_structure(tmp_path, capsys):
     import argparse

@@ -119,14 +119,12 @@ def slot_capacity(count: int) -> int:
 
 
 def iteration_levels(max_iter: int) -> list[int]:
-    """The iteration limits a time budget may impose, highest first: max_iter and about 3/4 of each level
-    before it (80, 60, 45, 34, 26, 20, 15, 11, 8, 6, 4, 3), down to 3 (max_iter itself if it is below 3). Each
-    level is a solver to build once, so there are few; each is within a factor 4/3 of the next, so a budget
-    wastes at most a quarter of what fits."""
-    top = int(max_iter)
-    levels = [top]
-    while levels[-1] > 3:
-        levels.append(max(3, min(levels[-1] - 1, round(levels[-1] * 0.75))))
+    """The iteration limits a time budget may impose, highest first: max_iter, max_iter / 2, ... down to 3."""
+    levels = [int(max_iter)]
+    while levels[-1] // 2 >= 3:
+        levels.append(levels[-1] // 2)
+    if levels[-1] > 3:
+        levels.append(3)
     return levels
 
 
@@ -886,7 +884,6 @@ class _GradientSolver:
         self._kappa = rk.chance_quantile(cfg.risk.chance_epsilon)
         self._dropped = 0
         self._t_iter = 0.0  # s, estimate of the time of one iteration (see _budget_iterations)
-        self._t_iter_counted = False  # whether _t_iter comes from a solve of >= 4 iterations
         self._t_setup = 0.0  # s, estimate of the time before the solver call
         self.last_stats: dict[str, Any] = {}
 
@@ -1194,22 +1191,17 @@ class _GradientSolver:
         """Keep (setup + max_iter x time per iteration) within the budget ``max_solve_ms``. IPOPT also stops
         at its wall-time limit; fatrop has none, so its iteration limit is what bounds a solve. The time per
         iteration and the setup time (building the parameters) are slowly decaying maxima of the measured
-        ones (the time per iteration from solves of 4 iterations or more, where the call's fixed cost does not
-        dominate; any solve until there is one); the limit is the highest of ``iteration_levels`` that fits
-        (the decaying maxima keep it from flickering: a slow solve lowers it at once, it climbs back as they
-        decay)."""
+        ones; the limit is lowered (never below 3) when max_iter iterations would not fit, and raised back
+        toward ``max_iter`` when they would."""
         if iterations <= 0:
             return
         per = seconds / iterations
-        if iterations >= 4 or not self._t_iter_counted:
-            self._t_iter = max(per, 0.98 * self._t_iter) if self._t_iter_counted else per
-            self._t_iter_counted = self._t_iter_counted or iterations >= 4
+        self._t_iter = max(per, 0.98 * self._t_iter) if self._t_iter else per
         self._t_setup = max(setup, 0.98 * self._t_setup)
         sc = self.cfg.solver
-        fit = 0.9 * (sc.max_solve_ms / 1e3 - 2.0 * self._t_setup) / self._t_iter
-        levels = iteration_levels(sc.max_iter)
-        target = next((lv for lv in levels if lv <= fit), levels[-1])
-        if target != nlp.max_iter:
+        fit = int(0.9 * (sc.max_solve_ms / 1e3 - 2.0 * self._t_setup) / self._t_iter)
+        target = next((lv for lv in iteration_levels(sc.max_iter) if lv <= fit), 3)
+        if target < nlp.max_iter or (target > nlp.max_iter and fit >= 1.5 * target):
             nlp.set_max_iter(target)
 
     def _slack_guess(self, states: FloatArray) -> FloatArray:
