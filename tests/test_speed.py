@@ -239,10 +239,9 @@ def test_time_budget_returns_a_usable_plan_with_its_status(solver_type):
 def test_time_limited_fallback_brakes_when_the_plans_drive_into_an_obstacle():
     """A solve out of iterations falls back to the cheapest dynamically feasible rollout by the exact cost:
     with a person standing 1.5 m ahead and the warm start and iterate driving on at full speed, braking
-    (which keeps the safety distance) wins, and the next solve warm-starts from the best plan, not from
-    braking; with the way free, the warm start toward the goal wins."""
+    (which keeps the safety distance) wins; with the way free, the warm start toward the goal wins."""
     from riskmpc.planning.problem import evaluate_costs
-    from riskmpc.planning.solvers import FatropSolver, Guess, SolveOutput, shifted_guess
+    from riskmpc.planning.solvers import FatropSolver, Guess
 
     cfg = planner_config({"solver": {"type": "fatrop", "codegen": False}})
     n = cfg.prediction_horizon
@@ -260,18 +259,12 @@ def test_time_limited_fallback_brakes_when_the_plans_drive_into_an_obstacle():
     _, x_go = clip_controls(forward, x0, cfg)
     guess = Guess(controls=forward, states=x_go)
     blocked = data(1.5)
-    states, controls, how, warm = solver._best_rollout(blocked, guess, forward.copy())
+    states, controls, how = solver._best_rollout(blocked, guess, forward.copy())
     assert how == "brake" and np.all(controls[:, 0] == 0.0) and np.all(controls[:, 1] == 0.0)
     assert evaluate_costs(states[None], controls[None], blocked, cfg)["safety"][0] == 0.0
     assert evaluate_costs(x_go[None], forward[None], blocked, cfg)["safety"][0] > 0.0
-    # the next solve starts from the best plan, not from braking
-    np.testing.assert_allclose(warm, forward)
-    out = SolveOutput(True, states, controls, "brake", time_limited=True, warm_controls=warm)
-    nxt = shifted_guess(out, blocked, cfg)
-    np.testing.assert_allclose(nxt.controls, clip_controls(forward, x0, cfg)[0])
-    assert np.all(shifted_guess(dataclasses.replace(out, warm_controls=None), blocked, cfg).controls[:, 0] == 0.0)
-    _, _, how, warm = solver._best_rollout(data(30.0), guess, None)
-    assert how == "warm start" and warm is None
+    _, _, how = solver._best_rollout(data(30.0), guess, None)
+    assert how == "warm start"
 
 
 # ----------------------------------------------------------------------------- benchmark

@@ -164,9 +164,6 @@ class SolveOutput:
     lam_g: FloatArray | None = None
     lam_x: FloatArray | None = None
     extra: dict[str, Any] = field(default_factory=dict)
-    #: controls (N, 2) the next solve warm-starts from (shifted) when they are not the plan's: a time-limited
-    #: solve that brakes keeps the best plan it found (iterate or warm start) to improve on next time
-    warm_controls: FloatArray | None = None
 
 
 class Solver(Protocol):
@@ -1168,10 +1165,9 @@ class _GradientSolver:
         extra: dict[str, Any] = {"constraint_violation": viol, "dropped_constraints": self._dropped,
                                  "compiled": nlp.variant, "plugin": self.plugin, "build_ms": t_build * 1e3}
         time_limited = False
-        warm_controls = None
         if not (ok and feasible) and (out_of_time or out_of_iter):
             # budget exhausted: the best dynamically feasible rollout of the iterate, the warm start and braking
-            states, controls, how, warm_controls = self._best_rollout(data, guess, controls if finite else None)
+            states, controls, how = self._best_rollout(data, guess, controls if finite else None)
             time_limited, ok, feasible = True, True, True
             status = f"{status}; best rollout ({how})"
             slack = safety_violation(states[None], data, cfg)[0]
@@ -1189,7 +1185,6 @@ class _GradientSolver:
             lam_g=res["lam_g"].copy(),
             lam_x=res["lam_x"].copy(),
             extra=extra,
-            warm_controls=warm_controls,
         )
 
     def _budget_iterations(self, nlp: _StageNlp, seconds: float, iterations: int, setup: float) -> None:
@@ -1229,13 +1224,13 @@ class _GradientSolver:
         return np.maximum(0.0, -np.column_stack([g_mov, g_st]))
 
     def _best_rollout(self, data: ProblemData, guess: Guess, controls: FloatArray | None) -> tuple[
-        FloatArray, FloatArray, str, FloatArray | None
+        FloatArray, FloatArray, str
     ]:
-        """(states, controls, which, warm) of the lowest exact cost (26)-(27) (safety penalty included) among
-        the dynamically feasible rollouts of the warm start, the iterate's controls (if finite) and braking;
-        ``warm``: when braking wins, the controls of the best of the others, for the next warm start (braking
-        is what to do now, not a plan to improve on: starting the next solve from it would brake again at every
-        step that runs out of iterations), else None."""
+        """(states, controls, which) of the lowest exact cost (26)-(27) (safety penalty included) among the
+        dynamically feasible rollouts of the warm start, the iterate's controls (if finite) and braking, in
+        one batched evaluation. The next solve warm-starts from the winner, braking included: warm-starting it
+        from the best plan instead (tried: paper suite, fatrop capped at 15 iterations, 600 seeds) brought the
+        collisions back to 65 of 600, against 48 with braking kept and 64 without the candidate."""
         cfg = self.cfg
         cands = [("warm start", *clip_controls(guess.controls, data.x0, cfg))]
         if controls is not None:
@@ -1244,13 +1239,9 @@ class _GradientSolver:
         brake[:, 0] = 0.0 if cfg.v_min <= 0.0 <= cfg.v_max else cfg.v_min
         cands.append(("brake", *clip_controls(brake, data.x0, cfg)))
         terms = evaluate_costs(np.stack([c[2] for c in cands]), np.stack([c[1] for c in cands]), data, cfg)
-        costs = np.sum(list(terms.values()), axis=0)  # (candidates,), one batched evaluation
-        best = int(np.argmin(costs))  # the first of equal costs: plans before braking
-        how, u, x = cands[best]
-        if how != "brake":
-            return x, u, how, None
-        plan = int(np.argmin(costs[:-1]))
-        return x, u, how, cands[plan][1]
+        costs = np.sum(list(terms.values()), axis=0)  # (candidates,)
+        how, u, x = cands[int(np.argmin(costs))]  # the first of equal costs: plans before braking
+        return x, u, how
 
 
 class IpoptSolver(_GradientSolver):
@@ -1503,9 +1494,7 @@ def cold_guess(data: ProblemData, cfg: PlannerConfig) -> Guess:
 
 
 def shifted_guess(prev: SolveOutput, data: ProblemData, cfg: PlannerConfig) -> Guess:
-    """The previous solution (its ``warm_controls`` when it has them) shifted by one step (last control
-    repeated), re-rolled from the new state."""
-    src = prev.controls if prev.warm_controls is None else prev.warm_controls
-    u = np.vstack([src[1:], src[-1:]])
+    """The previous solution shifted by one step (last control repeated), re-rolled from the new state."""
+    u = np.vstack([prev.controls[1:], prev.controls[-1:]])
     u, x = clip_controls(u, data.x0, cfg)
     return Guess(controls=u, states=x, lam_g=prev.lam_g, lam_x=prev.lam_x)
