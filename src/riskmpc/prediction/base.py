@@ -5,9 +5,18 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol, runtime_checkable
 
-from riskmpc.types import Prediction, Track
+from riskmpc.types import FloatArray, Prediction, Track
 
-__all__ = ["Predictor"]
+__all__ = ["Predictor", "group_by_stamps"]
+
+
+def group_by_stamps(stamps: Sequence[FloatArray]) -> list[list[int]]:
+    """Indices into ``stamps`` grouped by identical time-stamp arrays, groups and members in first-seen order:
+    tracks observed together (one sensor) share filter gains and interpolation weights."""
+    groups: dict[bytes, list[int]] = {}
+    for i, times in enumerate(stamps):
+        groups.setdefault(times.tobytes(), []).append(i)
+    return list(groups.values())
 
 
 @runtime_checkable

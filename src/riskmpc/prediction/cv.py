@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from riskmpc.prediction.base import group_by_stamps
 from riskmpc.types import FloatArray, Prediction, Track
 
 __all__ = ["ConstantVelocityPredictor", "StaticPredictor", "cv_transition", "white_acceleration_noise"]
@@ -129,11 +130,8 @@ class ConstantVelocityPredictor:
         cov = np.zeros((j, horizon, 2, 2))
         steps = np.arange(1, horizon + 1) * dt
         q = self.accel_noise
-        groups: dict[bytes, list[int]] = {}
         windows = [t.times[-self.max_history :] for t in tracks]
-        for row, times in enumerate(windows):
-            groups.setdefault(times.tobytes(), []).append(row)
-        for rows in groups.values():
+        for rows in group_by_stamps(windows):
             times = windows[rows[0]]
             wp, wv, (a, b, c) = self._weights(times)
             z = np.stack([tracks[i].positions[-self.max_history :] for i in rows]).astype(float)  # (G, n, 2)

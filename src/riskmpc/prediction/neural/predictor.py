@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from riskmpc.prediction.base import Predictor
+from riskmpc.prediction.base import Predictor, group_by_stamps
 from riskmpc.prediction.neural.checkpoint import load_checkpoint
 from riskmpc.prediction.neural.models import AnyModel, EnsembleModel, FusedEnsemble, ModelFingerprint, TrajectoryModel
 from riskmpc.types import FloatArray, Prediction, Track
@@ -84,11 +84,8 @@ def _interp_groups(
     """Linear interpolation of the tracks at the times ``query`` (or ``query(times)`` of the group's stamps),
     one computation per group of tracks with the same time stamps (one sensor observes them all at once):
     [(indices into tracks, (G, Q, 2))]."""
-    groups: dict[bytes, list[int]] = {}
-    for i, tr in enumerate(tracks):
-        groups.setdefault(tr.times.tobytes(), []).append(i)
     out = []
-    for idx in groups.values():
+    for idx in group_by_stamps([tr.times for tr in tracks]):
         times = tracks[idx[0]].times
         pos = np.stack([tracks[i].positions for i in idx])
         q = query(times) if callable(query) else query
