@@ -49,6 +49,7 @@ ARCHITECTURES: tuple[str, ...] = ("gru", "lstm", "mlp")
 _FEATURES = 4
 _NB_FEATURES = 5
 _CHOL_EPS = 1e-3  # floor of the Cholesky diagonal, in units of displacement_scale
+_CHOL_SHIFT = 0.5413  # softplus(x + 0.5413) = 1 at x = 0: an initial std of about one displacement
 
 
 def history_features(positions: Tensor, scale: Tensor | float) -> Tensor:
@@ -218,9 +219,8 @@ class TrajectoryModel(nn.Module):
         if self.cv_residual:
             steps = torch.arange(1, self.pred_length + 1, dtype=feats.dtype, device=feats.device)
             mean = mean + steps[None, :, None] * feats[:, -1:, :2]
-        # softplus(x + 0.5413) = 1 at x = 0: an initial std of about one displacement
-        d0 = nn.functional.softplus(raw[..., 0] + 0.5413) + _CHOL_EPS
-        d1 = nn.functional.softplus(raw[..., 1] + 0.5413) + _CHOL_EPS
+        d0 = nn.functional.softplus(raw[..., 0] + _CHOL_SHIFT) + _CHOL_EPS
+        d1 = nn.functional.softplus(raw[..., 1] + _CHOL_SHIFT) + _CHOL_EPS
         off = raw[..., 2]
         zero = torch.zeros_like(off)
         chol = torch.stack([torch.stack([d0, zero], -1), torch.stack([off, d1], -1)], -2)
@@ -340,8 +340,8 @@ class FusedEnsemble(nn.Module):
     times the arithmetic of the members', so the gain shrinks with more members).
 
     Built from a trained model (``FusedEnsemble(model)``); the weights are copies (``NeuralPredictor``
-    rebuilds it when ``ModelFingerprint`` says the model changed). Members must share their architecture, width, depth,
-    ``cv_residual`` and neighbours (``fusable`` says whether they do)."""
+    rebuilds it when ``ModelFingerprint`` says the model changed). Members must share their architecture,
+    width, depth, ``cv_residual`` and neighbours (``fusable`` says whether they do)."""
 
     scale: Tensor  # registered buffer (M,): the members' displacement scales, m
     head: nn.Sequential
@@ -360,7 +360,6 @@ class FusedEnsemble(nn.Module):
         wide = m_count * h
         self.arch, self.obs_length, self.pred_length = first.arch, first.obs_length, first.pred_length
         self.neighbours, self.cv_residual, self.members = first.neighbours, first.cv_residual, m_count
-        self.hidden = h
         scale = torch.stack([m.displacement_scale.detach().float() for m in members])  # (M,)
         self.register_buffer("scale", scale)
         inv = 1.0 / scale
@@ -484,16 +483,17 @@ class FusedEnsemble(nn.Module):
             mean = mean + steps[None, None, :, None] * disp[:, None, -1:, :]
         mean = mean + positions[:, None, -1:, :]
         raw = self.cov_head(code).view(b, m_count, p, 3)
-        chol = nn.functional.softplus(raw[..., :2] + 0.5413) + _CHOL_EPS  # diag(L)
+        chol = nn.functional.softplus(raw[..., :2] + _CHOL_SHIFT) + _CHOL_EPS  # diag(L), as in forward
         s2 = self.scale.view(1, m_count, 1) ** 2
         d0, d1, off = chol[..., 0], chol[..., 1], raw[..., 2]
         cxx, cxy, cyy = d0 * d0 * s2, d0 * off * s2, (off * off + d1 * d1) * s2  # L L^T, L = [[d0, 0], [off, d1]]
         mix = mean.mean(dim=1)  # (B, P, 2)
         dev = mean - mix[:, None]
         dx, dy = dev[..., 0], dev[..., 1]
+        sxy = (cxy + dx * dy).mean(1)
         cov = torch.stack([
-            torch.stack([(cxx + dx * dx).mean(1), (cxy + dx * dy).mean(1)], -1),
-            torch.stack([(cxy + dx * dy).mean(1), (cyy + dy * dy).mean(1)], -1),
+            torch.stack([(cxx + dx * dx).mean(1), sxy], -1),
+            torch.stack([sxy, (cyy + dy * dy).mean(1)], -1),
         ], -2)
         return mix, cov
 
