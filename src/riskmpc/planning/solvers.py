@@ -511,6 +511,86 @@ def _index(lay: _Layout) -> _Index:
     return _Index(x, u, sl, bounded, o)
 
 
+@dataclass(frozen=True)
+class _StepFunctions:
+    """The per-step obstacle terms of one layout as CasADi functions of the position: ``risk`` (px, py, risk
+    column (5 jc,)) -> sum_j mask_j C^(j) (23)-(25); ``margins`` (px, py, constraint column (_CONS kc,)) -> the
+    kc margins g of (29)/(30); ``interp`` (position - window origin, table) -> the bilinear map term R."""
+
+    risk: Any
+    margins: Any
+    interp: Any
+
+
+def _step_functions(cfg: PlannerConfig, lay: _Layout, window: ReachWindow, calls: bool = False) -> _StepFunctions:
+    """The obstacle terms of one step as functions of the position only; with ``calls`` they are never
+    inlined, so that their code and derivatives exist once in the compiled NLP, not N times. Shared by the
+    CasADi NLP (ipopt, fatrop) and the acados OCP."""
+    r = cfg.risk
+    ops = rk.CasadiOps
+    kappa = rk.chance_quantile(r.chance_epsilon)
+    axis = (window.h * np.arange(lay.nodes)).tolist()
+    interp = ca.interpolant("reach_window", "linear", [axis, axis])
+    px_s, py_s = ca.SX.sym("px"), ca.SX.sym("py")
+    rp_s = ca.SX.sym("rp", 5 * lay.jc)
+    risk_sum: Any = 0
+    for j in range(lay.jc):
+        b = 5 * j
+        risk_sum += rp_s[b + 4] * rk.collision_risk(
+            ops, px_s - rp_s[b], py_s - rp_s[b + 1], rp_s[b + 2], rp_s[b + 3], k_sigma=r.k_sigma,
+            epsilon=r.epsilon, c_max=r.c_max, influence_distance=r.influence_distance, smooth=True,
+        )
+    fopts = {"never_inline": True} if calls else {}
+    risk_fun = ca.Function("step_risk", [px_s, py_s, rp_s], [risk_sum], fopts)
+    cp_s = ca.SX.sym("cp", _CONS * lay.kc)
+    margins_s = [
+        rk.safety_margin(
+            ops, px_s - cp_s[b], py_s - cp_s[b + 1], cp_s[b + 2], cp_s[b + 3], cp_s[b + 4], cp_s[b + 5],
+            cp_s[b + 6], mode=r.constraint if lay.ns else "inflated", k_sigma=r.k_sigma, kappa=kappa, smooth=True,
+        )
+        for b in range(0, _CONS * lay.kc, _CONS)
+    ]
+    margin_fun = ca.Function("step_margins", [px_s, py_s, cp_s], [ca.vertcat(*margins_s)], fopts)
+    return _StepFunctions(risk_fun, margin_fun, interp)
+
+
+def _control_terms(cfg: PlannerConfig, xk: Any, uk: Any) -> tuple[Any, Any]:
+    """(control, smoothness) of (26) for the controls uk of a stage whose state xk carries the previous
+    control in xk[5:7] (Delta u_0 = u_0 - u_{k-1})."""
+    r_w, s_w = cfg.weights.R, cfg.weights.S
+    control = r_w[0] * uk[0] ** 2 + r_w[1] * uk[1] ** 2
+    smooth = s_w[0] * (uk[0] - xk[5]) ** 2 + s_w[1] * (uk[1] - xk[6]) ** 2
+    return control, smooth
+
+
+def _state_terms(
+    cfg: PlannerConfig, funs: _StepFunctions, xn: Any, goal: Any, risk_col: Any, wpos: Any, table: Any
+) -> tuple[Any, Any, Any, Any]:
+    """(tracking (7), terminal, risk (23)-(25), map (27)) at the state xn of one step; the terminal term
+    counts only at step N."""
+    w = cfg.weights
+    q, p_w = w.Q, w.P
+    ex, ey = xn[0] - goal[0], xn[1] - goal[1]
+    eps2 = rk.heading_error_sq(rk.CasadiOps, xn[2], goal[2], smooth=True)
+    tracking = q[0] * ex**2 + q[1] * ey**2 + q[2] * eps2
+    terminal = p_w[0] * ex**2 + p_w[1] * ey**2 + p_w[2] * eps2
+    risk = w.risk * funs.risk(xn[0], xn[1], risk_col)
+    map_term = w.risk * w.map * funs.interp(ca.vertcat(xn[0] - wpos[0], xn[1] - wpos[1]), table)
+    return tracking, terminal, risk, map_term
+
+
+def _safety_exprs(
+    margin_fun: Any, lay: _Layout, px: Any, py: Any, cons_col: Any, s_mov: Any, s_st: Any
+) -> tuple[list[Any], list[Any], list[Any]]:
+    """(margins g_ij, static flags, rows g_ij + S >= 0) of the kc safety slots of one step (29)/(30); S is
+    the step's moving-obstacle or static-point slack by the slot's flag."""
+    mv = margin_fun(px, py, cons_col)
+    margins = [mv[i] for i in range(lay.kc)]
+    flags = [cons_col[_CONS * i + 7] for i in range(lay.kc)]
+    rows = [gm + (1 - f) * s_mov + f * s_st for gm, f in zip(margins, flags, strict=True)]
+    return margins, flags, rows
+
+
 class _StageNlp:
     """The symbolic stage-wise NLP of one layout, its solver, bounds and the index maps for warm starts."""
 
@@ -518,10 +598,8 @@ class _StageNlp:
         """``calls``: the per-step obstacle terms become CasADi functions called at every step (compact C
         code for the compiled library; slower in the virtual machine). Same NLP either way."""
         self.cfg, self.lay, self.plugin, self.window = cfg, lay, plugin, window
-        r, w = cfg.risk, cfg.weights
+        r = cfg.risk
         n, nc, ns = lay.n, lay.nc, lay.ns
-        ops = rk.CasadiOps
-        kappa = rk.chance_quantile(r.chance_epsilon)
         X = [ca.SX.sym(f"x{k}", lay.nx(k)) for k in range(n + 1)]
         U = [ca.SX.sym(f"u{k}", lay.nu(k)) for k in range(n)]
 
@@ -537,32 +615,9 @@ class _StageNlp:
         wpos = ca.SX.sym("wpos", 2)
         table = ca.SX.sym("table", lay.nodes * lay.nodes)
         params = ca.vertcat(goal, ca.vec(risk_p), ca.vec(cons_p), wpos, table)
-        axis = (window.h * np.arange(lay.nodes)).tolist()
-        interp = ca.interpolant("reach_window", "linear", [axis, axis])
-        q, p_w, r_w, s_w = w.Q, w.P, w.R, w.S
+        funs = _step_functions(cfg, lay, window, calls)
+        margin_fun = funs.margins
         tv, tw, dt = cfg.tau_v, cfg.tau_w, cfg.dt
-        # The obstacle terms of one step are functions of the position only; as CasADi functions that are
-        # called (never inlined) at every step, their code and derivatives exist once, not N times.
-        px_s, py_s = ca.SX.sym("px"), ca.SX.sym("py")
-        rp_s = ca.SX.sym("rp", 5 * lay.jc)
-        risk_sum: Any = 0
-        for j in range(lay.jc):
-            b = 5 * j
-            risk_sum += rp_s[b + 4] * rk.collision_risk(
-                ops, px_s - rp_s[b], py_s - rp_s[b + 1], rp_s[b + 2], rp_s[b + 3], k_sigma=r.k_sigma,
-                epsilon=r.epsilon, c_max=r.c_max, influence_distance=r.influence_distance, smooth=True,
-            )
-        fopts = {"never_inline": True} if calls else {}
-        risk_fun = ca.Function("step_risk", [px_s, py_s, rp_s], [risk_sum], fopts)
-        cp_s = ca.SX.sym("cp", _CONS * lay.kc)
-        margins_s = [
-            rk.safety_margin(
-                ops, px_s - cp_s[b], py_s - cp_s[b + 1], cp_s[b + 2], cp_s[b + 3], cp_s[b + 4], cp_s[b + 5],
-                cp_s[b + 6], mode=r.constraint if ns else "inflated", k_sigma=r.k_sigma, kappa=kappa, smooth=True,
-            )
-            for b in range(0, _CONS * lay.kc, _CONS)
-        ]
-        margin_fun = ca.Function("step_margins", [px_s, py_s, cp_s], [ca.vertcat(*margins_s)], fopts)
         terms: dict[str, Any] = {k: 0 for k in ("tracking", "control", "smoothness", "terminal", "risk", "map")}
         safety: Any = 0
         slack_sum: Any = 0
@@ -588,13 +643,10 @@ class _StageNlp:
             px, py = xk[0], xk[1]
             s_mov, s_st = slacks(k)
             # a static point is a slot with zero covariance and flag 1 (see parameters())
-            cp = cons_p[:, k - 1]
-            mv = margin_fun(px, py, cp)
-            margins = [mv[i] for i in range(lay.kc)]
-            flags = [cp[_CONS * i + 7] for i in range(lay.kc)]
+            margins, flags, exprs = _safety_exprs(margin_fun, lay, px, py, cons_p[:, k - 1], s_mov, s_st)
             start = len(g)
-            for gm, f in zip(margins, flags, strict=True):
-                add(gm + (1 - f) * s_mov + f * s_st, 0.0, math.inf)
+            for expr in exprs:
+                add(expr, 0.0, math.inf)
             rows["safe"].append((start, len(g)))
             worst_mov = margins[0] + flags[0] * _FAR
             worst_st = margins[0] + (1 - flags[0]) * _FAR
@@ -631,17 +683,16 @@ class _StageNlp:
                 safety_rows(k)
             ng.append(len(g) - start_path)
             # costs of stage k: control and smoothness on u_k (Delta u_0 = u_0 - u_{k-1}, eq. (26))
-            terms["control"] += r_w[0] * uk[0] ** 2 + r_w[1] * uk[1] ** 2
-            terms["smoothness"] += s_w[0] * (uk[0] - xk[5]) ** 2 + s_w[1] * (uk[1] - xk[6]) ** 2
+            control, smooth = _control_terms(cfg, xk, uk)
+            terms["control"] += control
+            terms["smoothness"] += smooth
             # costs at x_{k+1}: tracking (7), risk (23)-(25), map (27), slack
-            xn = X[k + 1]
-            ex, ey = xn[0] - goal[0], xn[1] - goal[1]
-            eps2 = rk.heading_error_sq(ops, xn[2], goal[2], smooth=True)
-            terms["tracking"] += q[0] * ex**2 + q[1] * ey**2 + q[2] * eps2
+            tracking, terminal, risk_k, map_k = _state_terms(cfg, funs, X[k + 1], goal, risk_p[:, k], wpos, table)
+            terms["tracking"] += tracking
             if k == n - 1:
-                terms["terminal"] = p_w[0] * ex**2 + p_w[1] * ey**2 + p_w[2] * eps2
-            terms["risk"] += w.risk * risk_fun(xn[0], xn[1], risk_p[:, k])
-            terms["map"] += w.risk * w.map * interp(ca.vertcat(xn[0] - wpos[0], xn[1] - wpos[1]), table)
+                terms["terminal"] = terminal
+            terms["risk"] += risk_k
+            terms["map"] += map_k
             if ns:
                 s_mov, s_st = slacks(k + 1)
                 slack_sum += s_mov
