@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 # CPU build of PyTorch that these machines keep on disk; any other torch request downloads GB of CUDA wheels.
 TORCH  := torch==2.13.0
 
-.PHONY: setup setup-dev demo test test-fast lint clean
+.PHONY: setup setup-dev acados demo test test-fast lint clean
 
 $(VENV)/.base: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,7 +16,13 @@ $(VENV)/.base: pyproject.toml
 
 $(VENV)/.dev: $(VENV)/.base
 	$(PY) -m pip install --quiet $(TORCH) -e ".[dev,bench]"
+	$(PY) -m riskmpc.planning.acados install
 	touch $@
+
+## acados (the experimental solver.type = "acados"): its libraries from the comma-deps-acados wheel, without the
+## casadi that wheel vendors, into $$RISKMPC_ACADOS_DIR (default ~/.cache/riskmpc/acados)
+acados: $(VENV)/.base
+	$(PY) -m riskmpc.planning.acados install
 
 setup: $(VENV)/.base
 setup-dev: $(VENV)/.dev

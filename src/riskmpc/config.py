@@ -107,7 +107,7 @@ class SolverConfig(_Model):
     """The MPC solver. ``ipopt`` and ``fatrop`` solve the same stage-wise NLP (gradient-based interior
     points; fatrop exploits the stage structure), ``sampling`` is MPPI on the exact piecewise cost."""
 
-    type: Literal["ipopt", "fatrop", "sampling"] = "ipopt"
+    type: Literal["ipopt", "fatrop", "acados", "sampling"] = "ipopt"
     max_iter: Annotated[int, Field(ge=1)] = 80
     tolerance: PositiveFloat = 1.0e-4
     max_solve_ms: PositiveFloat = 250.0  # time budget of one solve; over it the best rollout or fallback
@@ -126,6 +126,10 @@ class SolverConfig(_Model):
     strict: bool = False  # raise instead of falling back
     ipopt_options: dict[str, float | int | str] = {}  # passed to IPOPT over riskmpc's defaults ("mu_init": 1e-4, ...)
     fatrop_options: dict[str, float | int | str | bool] = {}  # passed to fatrop over riskmpc's defaults
+    # acados (optional, `make acados`; experimental, see riskmpc.planning.acados): one real-time iteration per
+    # step ("rti") or SQP ("sqp", up to max_iter)
+    acados_mode: Literal["rti", "sqp"] = "rti"
+    acados_options: dict[str, float | int | str] = {}  # acados solver_options over riskmpc's defaults
 
 
 class PredictorConfig(_Model):

@@ -7,7 +7,7 @@
 ``dwa``            the classical Dynamic Window Approach (``riskmpc.planning.dwa``), no prediction
 =================  ===================================================================================
 
-An MPC name takes an optional solver suffix, ``:ipopt`` (default), ``:fatrop`` or ``:sampling`` (MPPI):
+An MPC name takes an optional solver suffix, ``:ipopt`` (default), ``:fatrop``, ``:acados`` or ``:sampling`` (MPPI):
 ``mpc-cv:sampling``. The canonical name drops the default suffix (``mpc-cv:ipopt`` -> ``mpc-cv``). Every
 planner shares the scenario's robot model, limits and horizon (``PlannerConfig``): only the predictor and
 the solver type differ.
@@ -28,7 +28,7 @@ PLANNERS: dict[str, str] = {
     "mpc-neural": "neural",
     "dwa": "none",
 }
-SOLVERS = ("ipopt", "fatrop", "sampling")
+SOLVERS = ("ipopt", "fatrop", "acados", "sampling")
 
 
 @dataclass(frozen=True)
@@ -121,4 +121,11 @@ def check_available(specs: list[PlannerSpec], base: PlannerConfig | None = None)
             try:
                 make_predictor(planner_config_for(spec, cfg))
             except (ImportError, AttributeError, FileNotFoundError, ValueError) as exc:
+                raise ValueError(f"planner {spec.name} is not available: {exc}") from exc
+        if spec.family == "mpc" and spec.solver == "acados":
+            from riskmpc.planning.acados import AcadosUnavailable, _template
+
+            try:
+                _template()
+            except AcadosUnavailable as exc:
                 raise ValueError(f"planner {spec.name} is not available: {exc}") from exc

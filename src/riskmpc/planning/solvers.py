@@ -1527,9 +1527,15 @@ def make_solver(cfg: PlannerConfig) -> Solver:
         return IpoptSolver(cfg)
     if cfg.solver.type == "fatrop":
         return FatropSolver(cfg)
+    if cfg.solver.type == "acados":
+        from riskmpc.planning.acados import AcadosSolver
+
+        return AcadosSolver(cfg)
     if cfg.solver.type == "sampling":
         return SamplingSolver(cfg)
-    raise ValueError(f"planner.solver.type must be 'ipopt', 'fatrop' or 'sampling', got {cfg.solver.type!r}")
+    raise ValueError(
+        f"planner.solver.type must be 'ipopt', 'fatrop', 'acados' or 'sampling', got {cfg.solver.type!r}"
+    )
 
 
 def cold_guess(data: ProblemData, cfg: PlannerConfig) -> Guess:

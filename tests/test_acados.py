@@ -1,0 +1,122 @@
+"""The acados backend: its OCP is the stage NLP rewritten stage by stage (checked without acados), and,
+where acados is installed (``make acados``; CI installs it), the solver in the loop."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from riskmpc.config import merge_tables, planner_config
+from riskmpc.planning.acados import AcadosUnavailable, ocp_expressions
+from riskmpc.planning.solvers import IpoptSolver, _index, _StageNlp, clip_controls, cold_guess
+from tests.helpers import problem
+
+
+def _acados_available() -> bool:
+    from riskmpc.planning import acados
+
+    try:
+        acados._template()
+    except AcadosUnavailable:
+        return False
+    return True
+
+
+needs_acados = pytest.mark.skipif(not _acados_available(), reason="acados not installed (make acados)")
+
+
+@pytest.mark.parametrize("constraint", ["chance", "inflated", "none"])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_ocp_stages_sum_to_the_nlp(constraint, seed):
+    """At random points (not only dynamically consistent ones) the OCP's stage costs add up to the NLP's
+    objective, its dynamics residuals are the NLP's dynamics rows and its safety rows the NLP's, with the
+    per-stage parameters cut from the NLP's parameter vector as the solver cuts them."""
+    cfg = planner_config({"risk": {"constraint": constraint}})
+    cfg, data = problem(cfg, obstacles=3, static=2, seed=seed)
+    solver = IpoptSolver(cfg)
+    p, lay = solver.parameters(data, cold_guess(data, cfg))
+    assert lay.slack_states
+    nlp = _StageNlp(cfg, lay, solver.window, "ipopt")
+    e = ocp_expressions(cfg, lay, solver.window)
+    idx = _index(lay)
+    rng = np.random.default_rng(seed)
+    z = rng.normal(size=nlp.nz)
+    z[idx.x[:, :2]] = data.x0[:2] + rng.uniform(-1.0, 1.0, (lay.n + 1, 2))  # inside the map window
+    if lay.ns:
+        z[idx.s] = np.abs(z[idx.s])
+    f_nlp = float(ca.Function("f", [nlp.nlp["x"], nlp.nlp["p"]], [nlp.nlp["f"]])(z, p))
+    g_nlp = np.asarray(ca.Function("g", [nlp.nlp["x"], nlp.nlp["p"]], [nlp.nlp["g"]])(z, p)).ravel()
+
+    n, ns = lay.n, lay.ns
+    nr, ncons = 5 * lay.jc, 8 * lay.kc * (1 if ns else 0)
+    risk = p[3 : 3 + n * nr].reshape(n, nr)
+    cons = p[3 + n * nr : 3 + n * (nr + ncons)].reshape(n, ncons)
+    rest = p[3 + n * (nr + ncons) :]
+
+    def stage_p(k: int) -> np.ndarray:
+        i = max(k - 1, 0)
+        return np.concatenate([p[:3], risk[i], cons[i], rest])
+
+    stride = 9 + 2 * ns
+    xs = [z[k * stride : k * stride + 7 + ns] for k in range(n + 1)]
+    us = [z[k * stride + 7 + ns : (k + 1) * stride] for k in range(n)]
+    c0 = ca.Function("c0", [e.x, e.u, e.p], [e.cost_0])
+    ck = ca.Function("ck", [e.x, e.u, e.p], [e.cost])
+    ce = ca.Function("ce", [e.x, e.p], [e.cost_e])
+    total = float(c0(xs[0], us[0], stage_p(0)))
+    total += sum(float(ck(xs[k], us[k], stage_p(k))) for k in range(1, n))
+    total += float(ce(xs[n], stage_p(n)))
+    assert total == pytest.approx(f_nlp, rel=1e-12, abs=1e-9)
+
+    dyn = ca.Function("dyn", [e.x, e.u], [e.dynamics])
+    for k, (a, b) in enumerate(nlp.rows["dyn"]):
+        np.testing.assert_allclose(g_nlp[a:b], xs[k + 1] - np.asarray(dyn(xs[k], us[k])).ravel(), atol=1e-12)
+    if e.safety is None:
+        assert not nlp.rows["safe"]
+        return
+    h = ca.Function("h", [e.x, e.p], [e.safety])
+    for k, (a, b) in enumerate(nlp.rows["safe"], start=1):
+        np.testing.assert_allclose(g_nlp[a:b], np.asarray(h(xs[k], stage_p(k))).ravel(), atol=1e-12)
+
+
+def test_missing_acados_names_the_fix(tmp_path, monkeypatch):
+    from riskmpc.planning import acados
+
+    monkeypatch.setenv("RISKMPC_ACADOS_DIR", str(tmp_path))
+    monkeypatch.setattr(acados, "_TEMPLATE", None)
+    with pytest.raises(AcadosUnavailable, match="make acados"):
+        acados._template()
+    cfg = planner_config({"solver": {"type": "acados"}})
+    with pytest.raises(AcadosUnavailable, match="RISKMPC_ACADOS_DIR"):
+        acados.AcadosSolver(cfg)
+
+
+@needs_acados
+def test_unknown_acados_option_is_named(tmp_path):
+    from riskmpc.planning.acados import AcadosSolver
+
+    cfg = planner_config({"solver": {"type": "acados", "acados_options": {"qp_solver_itre_max": 5},
+                                     "codegen_dir": str(tmp_path)}})
+    cfg, data = problem(cfg, obstacles=1, static=0)
+    with pytest.raises(ValueError, match="qp_solver_itre_max"):
+        AcadosSolver(cfg).solve(data, cold_guess(data, cfg))
+
+
+@needs_acados
+@pytest.mark.slow
+def test_acados_sqp_reaches_the_ipopt_optimum(tmp_path):
+    """SQP to convergence on the same problem lands on IPOPT's plan (same NLP, a clear optimum)."""
+    from riskmpc.planning.acados import AcadosSolver
+
+    over = {"solver": {"codegen": False, "max_solve_ms": 1e5}}
+    base = planner_config(over)
+    base, data = problem(base, obstacles=2, static=1, seed=3)
+    ref = IpoptSolver(base).solve(data, cold_guess(data, base))
+    assert ref.success
+    cfg = planner_config(merge_tables(over, {"solver": {"type": "acados", "acados_mode": "sqp",
+                                                         "codegen_dir": str(tmp_path)}}))
+    out = AcadosSolver(cfg).solve(data, cold_guess(data, cfg))
+    assert out.success, out.message
+    u, _ = clip_controls(out.controls, data.x0, cfg)
+    np.testing.assert_allclose(u, ref.controls, atol=2e-2)
