@@ -24,7 +24,6 @@ from riskmpc.types import FloatArray, OccupancyGrid, RangeScan
 
 __all__ = ["OccupancyGridMap", "logit"]
 
-_MAX_SAMPLES = 1 << 22  # ray samples per chunk of beams
 
 
 def logit(p: Any) -> Any:
@@ -141,17 +140,17 @@ class OccupancyGridMap:
         reading = np.minimum(scan.ranges, scan.max_range)
         cos, sin = np.cos(theta), np.sin(theta)
         res = self._res
-        n_samples = int(math.ceil(float(reading.max(initial=0.0)) / (res / 2.0))) + 1
+        # samples t_j = j / 2 cells (spacing res / 2) along each beam with t_j < reading / res: the first
+        # ceil(2 reading / res) of them (j / 2 < r <=> j < 2 r, exact in binary), generated ragged, beam by beam
+        counts = np.ceil(2.0 * (reading / res)).astype(np.intp)
         ncells = self._nx * self._ny
         free = np.zeros(ncells, dtype=bool)
-        beams_per_chunk = max(1, _MAX_SAMPLES // max(n_samples, 1))
-        # samples at spacing res / 2 along each beam, in cell units from the grid origin
-        t = np.arange(n_samples) * 0.5  # (S,) cells
-        cx, cy = (x - self._origin[0]) / res, (y - self._origin[1]) / res
-        for s in range(0, theta.size, beams_per_chunk):
-            sl = slice(s, s + beams_per_chunk)
-            keep = t[None, :] < reading[sl, None] / res  # (b, S): before the reading
-            free[self._flat(cx + np.outer(cos[sl], t), cy + np.outer(sin[sl], t), keep)] = True
+        total = int(counts.sum())
+        if total:
+            beam = np.repeat(np.arange(theta.size), counts)
+            t = (np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)) * 0.5  # (T,) cells
+            cx, cy = (x - self._origin[0]) / res, (y - self._origin[1]) / res
+            free[self._flat(cx + cos[beam] * t, cy + sin[beam] * t)] = True
         hits = reading < scan.max_range
         hit = np.zeros(ncells, dtype=bool)
         if np.any(hits):
@@ -160,19 +159,19 @@ class OccupancyGridMap:
             hit[self._flat((hx - self._origin[0]) / res, (hy - self._origin[1]) / res)] = True
         free &= ~hit
         flat = self._l.reshape(-1)
-        flat[free] += self._d_free
-        flat[hit] += self._d_hit
+        np.add(flat, self._d_free, out=flat, where=free)  # a masked add: no gather of the selected cells
+        np.add(flat, self._d_hit, out=flat, where=hit)
         np.clip(self._l, self._cfg.l_min, self._cfg.l_max, out=self._l)
 
     def _flat(self, gx: np.ndarray, gy: np.ndarray, keep: np.ndarray | None = None) -> np.ndarray:
         """Flat indices iy * nx + ix of the cells containing the points at grid coordinates (gx, gy) (in cells
         from the origin) that lie inside the grid and, if given, where ``keep`` (repeats kept: the callers mark
         boolean masks, where a repeat costs nothing and sorting them out would cost a sort)."""
-        fx, fy = np.floor(gx), np.floor(gy)
-        ok = (fx >= 0) & (fx < self._nx) & (fy >= 0) & (fy < self._ny)
+        # floor(g) in [0, n) <=> g in [0, n), and for g >= 0 truncation is the floor
+        ok = (gx >= 0) & (gx < self._nx) & (gy >= 0) & (gy < self._ny)
         if keep is not None:
             ok &= keep
-        return (fy[ok] * self._nx + fx[ok]).astype(np.intp)
+        return gy[ok].astype(np.intp) * self._nx + gx[ok].astype(np.intp)
 
     # ------------------------------------------------------------------ construction
     @classmethod
