@@ -193,9 +193,18 @@ def static_points(
     are closer than ``spacing`` (greedy), at most ``max_points``; returns their centres (M, 2)."""
     if max_points == 0:
         return np.zeros((0, 2))
-    iy, ix = np.nonzero(probabilities > threshold)
+    # only the cells whose centre can lie within radius (one cell of slack each side); row-major order kept
+    ny, nx = probabilities.shape
+    lo_x = max(0, int(math.floor((center[0] - radius - origin[0]) / resolution)) - 1)
+    hi_x = min(nx, int(math.ceil((center[0] + radius - origin[0]) / resolution)) + 1)
+    lo_y = max(0, int(math.floor((center[1] - radius - origin[1]) / resolution)) - 1)
+    hi_y = min(ny, int(math.ceil((center[1] + radius - origin[1]) / resolution)) + 1)
+    if lo_x >= hi_x or lo_y >= hi_y:
+        return np.zeros((0, 2))
+    iy, ix = np.nonzero(probabilities[lo_y:hi_y, lo_x:hi_x] > threshold)
     if iy.size == 0:
         return np.zeros((0, 2))
+    iy, ix = iy + lo_y, ix + lo_x
     pts = np.column_stack([origin[0] + (ix + 0.5) * resolution, origin[1] + (iy + 0.5) * resolution])
     pts, _ = thin_points(pts, np.zeros(pts.shape[0]), np.asarray(center, dtype=float), radius=radius,
                          max_points=max_points, spacing=spacing)

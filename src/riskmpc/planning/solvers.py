@@ -281,6 +281,7 @@ class ReachWindow:
         self.cells = int(math.ceil(reach / cfg.grid.resolution))  # half width in cells
         self.nodes = 4 * self.cells + 1  # per axis
         self._kernels: dict[tuple[int, int, int], tuple[FloatArray, int, int]] = {}
+        self._axis_blur: dict[int, FloatArray] = {}  # grid axis length -> its (n, n) blur matrix
 
     def _frame(self, data: ProblemData) -> tuple[float, float, float]:
         if data.occupancy is not None:
@@ -296,19 +297,25 @@ class ReachWindow:
         return ix0, iy0, ox + (ix0 + 0.5) * res, oy + (iy0 + 0.5) * res
 
     def _kernel(self, i0: int, k: int, n: int) -> tuple[FloatArray, int, int]:
-        """Blur matrix (k, c1 - c0) of the window cells i0 .. i0 + k - 1 over the grid cells c0 .. c1 - 1."""
+        """Blur matrix (k, c1 - c0) of the window cells i0 .. i0 + k - 1 over the grid cells c0 .. c1 - 1: rows
+        of the grid axis' whole blur matrix (built once per axis length n)."""
         key = (i0, k, n)
         hit = self._kernels.get(key)
         if hit is not None:
             return hit
-        w = _BLUR_WEIGHTS
-        rad = (w.size - 1) // 2
+        full = self._axis_blur.get(n)
+        if full is None:
+            w = _BLUR_WEIGHTS
+            rad = (w.size - 1) // 2
+            src = np.clip(np.arange(n)[:, None] + np.arange(-rad, rad + 1)[None, :], 0, n - 1)  # (n, taps)
+            full = np.zeros((n, n))
+            np.add.at(full, (np.repeat(np.arange(n), w.size), src.ravel()), np.tile(w, n))
+            self._axis_blur[n] = full
+        rad = (_BLUR_WEIGHTS.size - 1) // 2
         cells = np.clip(np.arange(i0, i0 + k), 0, n - 1)
         c0 = max(0, int(cells[0]) - rad)
         c1 = min(n, int(cells[-1]) + rad + 1)
-        src = np.clip(cells[:, None] + np.arange(-rad, rad + 1)[None, :], 0, n - 1) - c0  # (k, taps)
-        mat = np.zeros((k, c1 - c0))
-        np.add.at(mat, (np.repeat(np.arange(k), w.size), src.ravel()), np.tile(w, k))
+        mat = full[cells, c0:c1]
         if len(self._kernels) > 4096:
             self._kernels.clear()
         self._kernels[key] = (mat, c0, c1)
