@@ -120,3 +120,30 @@ def test_acados_sqp_reaches_the_ipopt_optimum(tmp_path):
     assert out.success, out.message
     u, _ = clip_controls(out.controls, data.x0, cfg)
     np.testing.assert_allclose(u, ref.controls, atol=2e-2)
+
+
+@needs_acados
+@pytest.mark.slow
+def test_acados_rti_plans_in_the_loop_within_the_limits(tmp_path):
+    """The planner with acados RTI: every step gets a plan (no fallback) inside the limits (28), warm-started
+    from the shifted previous one, and the robot moves toward the goal."""
+    from riskmpc.config import load_config
+    from riskmpc.planning.planner import Planner
+    from riskmpc.world.simulator import World
+
+    cfg = load_config("paper", {"steps": 25, "planner": {"solver": {"type": "acados", "codegen_dir": str(tmp_path),
+                                                                    "max_solve_ms": 1e5}}})
+    planner, world = Planner(cfg.planner), World(cfg)
+    obs, _ = world.reset(seed=0)
+    start = np.hypot(*(np.asarray(obs.goal) - [obs.robot.x, obs.robot.y]))
+    statuses = []
+    for _ in range(cfg.steps):
+        res = planner.plan(obs)
+        statuses.append(res.status.value)
+        p = cfg.planner
+        assert p.v_min - 1e-9 <= res.control.v <= p.v_max + 1e-9 and abs(res.control.w) <= p.w_max + 1e-9
+        assert res.diagnostics["solver"] == "acados"
+        obs, _, _, _, info = world.step(res.control)
+        assert not info["collision"]
+    assert "fallback" not in statuses, statuses
+    assert np.hypot(*(np.asarray(obs.goal) - [obs.robot.x, obs.robot.y])) < start - 1.0
