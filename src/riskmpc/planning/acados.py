@@ -157,8 +157,10 @@ def _template() -> Any:
             f"planner.solver.type = 'acados' needs acados in {home} (missing {', '.join(missing)}): run "
             "`make acados` or `python -m riskmpc.planning.acados install`, or set RISKMPC_ACADOS_DIR"
         )
+    # loaded privately (RTLD_LOCAL): the generated solvers find them by soname, and their symbols stay out of
+    # the global scope (BLASFEO's BLAS-named kernels made torch crash when they were global)
     for lib in _LIBS:
-        ctypes.CDLL(str(inst / "lib" / lib), mode=ctypes.RTLD_GLOBAL)
+        ctypes.CDLL(str(inst / "lib" / lib))
     os.environ["ACADOS_SOURCE_DIR"] = str(inst)
     if str(home) not in sys.path:
         sys.path.insert(0, str(home))
