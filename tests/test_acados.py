@@ -147,3 +147,30 @@ def test_acados_rti_plans_in_the_loop_within_the_limits(tmp_path):
         assert not info["collision"]
     assert "fallback" not in statuses, statuses
     assert np.hypot(*(np.asarray(obs.goal) - [obs.robot.x, obs.robot.y])) < start - 1.0
+
+
+@needs_acados
+@pytest.mark.slow
+def test_acados_plan_is_the_rollout_of_its_controls_and_guarded(tmp_path):
+    """The returned states are the rollout of the returned controls (what the robot will drive); a plan whose
+    rollout breaks a safety constraint by more than solver.acados_guard is replaced by the cheapest of the
+    warm start, the iterate and braking."""
+    from riskmpc.planning.acados import AcadosSolver
+    from riskmpc.planning.problem import safety_violation
+
+    cfg = planner_config({"solver": {"type": "acados", "codegen_dir": str(tmp_path), "max_solve_ms": 1e5}})
+    cfg, data = problem(cfg, obstacles=3, static=2, seed=4)
+    solver = AcadosSolver(cfg)
+    solved = 0
+    for seed in range(6):
+        _, data = problem(cfg, obstacles=3, static=2, seed=seed)
+        out = solver.solve(data, cold_guess(data, cfg))
+        if not out.success:  # a failed QP: the planner retries from a reset start or brakes
+            continue
+        solved += 1
+        u, x = clip_controls(out.controls, data.x0, cfg)
+        np.testing.assert_allclose(out.controls, u, atol=1e-12)
+        np.testing.assert_allclose(out.states, x, atol=1e-12)
+        worst = float(safety_violation(x[None], data, cfg).max())
+        assert worst <= cfg.solver.acados_guard or "best rollout" in out.message, (seed, worst, out.message)
+    assert solved >= 3

@@ -129,6 +129,10 @@ class SolverConfig(_Model):
     # acados (optional, `make acados`; experimental, see riskmpc.planning.acados): one real-time iteration per
     # step ("rti") or SQP ("sqp", up to max_iter)
     acados_mode: Literal["rti", "sqp"] = "rti"
+    # a plan whose rollout breaks a safety constraint by more than this (m) competes with the warm start and
+    # braking on the exact cost; math.inf: never
+    acados_guard: Annotated[float, Field(ge=0)] = 1.0e-3
+    acados_extra_iterations: Annotated[int, Field(ge=0, le=50)] = 0  # more RTI steps while the guard is broken
     acados_options: dict[str, float | int | str] = {}  # acados solver_options over riskmpc's defaults
 
 

@@ -67,6 +67,7 @@ from riskmpc.planning.solvers import (
     _safety_exprs,
     _state_terms,
     _step_functions,
+    clip_controls,
     codegen_cache_dir,
 )
 from riskmpc.types import FloatArray
@@ -370,12 +371,9 @@ class _Ocp:
         if m.con_h_expr is not None and not isinstance(m.con_h_expr, list):
             outs += [m.con_h_expr]
         h.update(ca.Function("ocp", [m.x, m.u, m.p], outs).serialize().encode())
-        c, o = ocp.constraints, ocp.solver_options
-        arrays = {k: np.asarray(getattr(c, k)).tolist() for k in ("lbu", "ubu", "C", "D", "lg", "ug", "lh", "uh")}
-        opts = {k: getattr(o, k) for k in (
-            "nlp_solver_type", "hessian_approx", "regularize_method", "qp_solver", "hpipm_mode", "qp_solver_warm_start",
-            "qp_solver_iter_max", "qp_solver_cond_N", "nlp_solver_max_iter", "tol", "globalization", "tf")}
-        h.update(json.dumps([arrays, opts, ocp.dims.N], sort_keys=True, default=str).encode())
+        # every option and bound is baked into the generated C: all of them are part of the key
+        parts = {name: vars(getattr(ocp, name)) for name in ("constraints", "cost", "solver_options", "dims")}
+        h.update(json.dumps(parts, sort_keys=True, default=lambda v: np.asarray(v).tolist()).encode())
         return h.hexdigest()[:24]
 
     # ------------------------------------------------------------------ numbers
@@ -527,39 +525,65 @@ class AcadosSolver(_GradientSolver):
     def variant(self) -> str:
         return f"acados-{self.mode}"
 
+    def _iterate(self, ocp: _Ocp, lay: _Layout, data: ProblemData, states: FloatArray, controls: FloatArray
+                 ) -> tuple[FloatArray, FloatArray]:
+        """The OCP's (x, u) (N+1, 9), (N, 4) for states (N+1, 5) and controls (N, 2), slacks at their minimum."""
+        n, ns = self.n, lay.ns
+        slack0 = self._slack_guess(states) if ns else np.zeros((n, 0))
+        xs = np.zeros((n + 1, ocp.nx))
+        xs[:, :5] = states
+        xs[0, :5] = data.x0
+        xs[0, 5:7] = data.u_prev
+        xs[1:, 5:7] = controls
+        xs[1:, 7 : 7 + ns] = slack0
+        us = np.zeros((n, ocp.nu))
+        us[:, :2] = controls
+        us[:, 2 : 2 + ns] = slack0
+        return xs, us
+
     def solve(self, data: ProblemData, guess: Guess) -> SolveOutput:
         t0 = time.perf_counter()
-        cfg, n = self.cfg, self.n
+        cfg = self.cfg
         p, lay = self.parameters(data, guess)
         t_build = time.perf_counter()
         ocp = self._get_ocp(lay)
         t_build = time.perf_counter() - t_build
-        ns = lay.ns
-        slack0 = self._slack_guess(guess.states) if ns else np.zeros((n, 0))
-        xs = np.zeros((n + 1, ocp.nx))
-        xs[:, :5] = guess.states
-        xs[0, 5:7] = data.u_prev
-        xs[1:, 5:7] = guess.controls
-        xs[1:, 7 : 7 + ns] = slack0
-        us = np.zeros((n, ocp.nu))
-        us[:, :2] = guess.controls
-        us[:, 2 : 2 + ns] = slack0
-        x0 = xs[0].copy()
-        x0[7:] = 0.0
-        xs[0] = x0
+        x0 = np.zeros(ocp.nx)
+        x0[:5], x0[5:7] = data.x0, data.u_prev
         ocp.set_params(p)
-        ocp.set_iterate(x0, xs, us)
-        # a shifted previous solution carries (empty) multipliers: acados keeps the real ones
-        ocp.shift_multipliers(warm=guess.lam_g is not None)
-        code = ocp.solve()
-        xs, us = ocp.read()
-        iters = ocp.iterations()
-        status = _STATUS.get(code, f"status {code}")
-        states, controls = xs[:, :5], us[:, :2]
-        finite = bool(np.all(np.isfinite(xs)) and np.all(np.isfinite(us)))
-        # RTI: one step from the guess is its result; SQP may stop at its iteration limit with a usable iterate
-        ok = code == 0 or (code == 2 and self.mode == "sqp")
-        slack = safety_violation(states[None], data, cfg)[0] if finite else np.zeros(0)
+        guard = cfg.solver.acados_guard
+        states, controls = guess.states, guess.controls
+        iters, code, status = 0, 0, "not run"
+        ok = finite = False
+        slack = np.zeros(0)
+        # Up to 1 + acados_extra_iterations steps, each from the rollout of the previous one: the plan is the
+        # rollout of its controls (after one SQP step the states still carry dynamics defects, and the robot
+        # drives the controls), so a step whose rollout breaks a safety constraint by more than ``guard`` is
+        # followed by another from that rollout, and the last one competes with the warm start and braking on
+        # the exact cost, as a time-limited solve does.
+        for attempt in range(1 + cfg.solver.acados_extra_iterations):
+            xs, us = self._iterate(ocp, lay, data, states, controls)
+            ocp.set_iterate(x0, xs, us)
+            if attempt == 0:  # a shifted previous solution carries (empty) multipliers: acados keeps the real ones
+                ocp.shift_multipliers(warm=guess.lam_g is not None)
+            code = ocp.solve()
+            xs, us = ocp.read()
+            iters += ocp.iterations()
+            status = _STATUS.get(code, f"status {code}")
+            finite = bool(np.all(np.isfinite(xs)) and np.all(np.isfinite(us)))
+            # RTI: one step from the guess is its result; SQP may stop at its iteration limit with a usable iterate
+            ok = code == 0 or (code == 2 and self.mode == "sqp")
+            if not (ok and finite):
+                controls, states = us[:, :2], xs[:, :5]
+                break
+            controls, states = clip_controls(us[:, :2], data.x0, cfg)
+            slack = safety_violation(states[None], data, cfg)[0]
+            if not slack.size or float(slack.max()) <= guard:
+                break
+        if ok and finite and slack.size and float(slack.max()) > guard:
+            states, controls, how = self._best_rollout(data, guess, controls)
+            status = f"{status}; best rollout ({how})"
+            slack = safety_violation(states[None], data, cfg)[0]
         elapsed = time.perf_counter() - t0 - t_build
         extra: dict[str, Any] = {"dropped_constraints": self._dropped, "compiled": self.variant,
                                  "plugin": self.plugin, "build_ms": ocp.build_ms if ocp.compiled_now else 0.0,
