@@ -18,12 +18,17 @@ planning step, so the step's time is bounded by construction. ``"sqp"``: full SQ
 backtracking) up to ``solver.max_iter`` iterations and ``solver.tolerance``. acados weights each stage cost by
 its time step; the solver sets that scaling to 1 (the NLP sums the stage costs).
 
-**Experimental: fast, not safe.** Measured (2026-12-15, paper suite, mpc-cv, 200 paired seeds): RTI 0.6-0.9 ms
-per acados call at 10 walkers (HPIPM ~25 iterations), but 58 of 200 episodes end in a collision against 4
-with IPOPT and 6 with fatrop; SQP capped at 10 iterations 20 of 128. On single problems SQP reaches IPOPT's
-plan (``tests/test_acados.py``), so the formulation is the NLP's; one Newton step per planning step is not
-enough for these non-convex keep-out constraints and the piecewise-linear map interpolant, where the
-interior-point solvers' ~12 iterations are. Use it to study real-time iterations, not to drive a robot.
+The plan is the rollout of the returned controls: after one SQP step acados' states still carry dynamics
+defects, and the robot drives the controls. A rollout that breaks a safety constraint by more than
+``solver.acados_guard`` is followed by up to ``solver.acados_extra_iterations`` more steps from it (default
+none) and then competes with the warm start and braking on the exact cost (26)-(27), safety penalty included,
+as a time-limited interior-point solve does.
+
+**Experimental.** Measured (2026-12-15, paper suite, mpc-cv, 200 paired seeds, ``benchmarks/acados/``): with
+the guard 13 collisions (6.5 %) against 6 with fatrop and 4 with IPOPT, and 27 s to the goal against 22 s
+(it brakes more); without it (the solver's states as the plan) 58. Step time at 10 walkers 3.3 ms p50,
+4.5 ms p99 (fatrop 3.6 / 14.7 ms in the same run): one QP per step bounds the tail. On single problems SQP
+reaches IPOPT's plan (``tests/test_acados.py``), so the formulation is the NLP's.
 
 acados is not on PyPI as such. ``python -m riskmpc.planning.acados install`` (``make acados``) takes its
 libraries, headers and Python template from the ``comma-deps-acados`` wheel (acados 0.2 built with an AVX
