@@ -69,6 +69,7 @@ from riskmpc.planning.solvers import (
     _control_terms,
     _GradientSolver,
     _Layout,
+    _model_step,
     _safety_exprs,
     _state_terms,
     _step_functions,
@@ -206,16 +207,7 @@ def ocp_expressions(cfg: PlannerConfig, lay: _Layout, window: Any) -> OcpExpress
     table = ca.SX.sym("table", lay.nodes * lay.nodes)
     p = ca.vertcat(goal, risk_col, cons_col, wpos, table)
     funs = _step_functions(cfg, lay, window)
-    tv, tw, dt = cfg.tau_v, cfg.tau_w, cfg.dt
-    nxt = [
-        x[0] + dt * x[3] * ca.cos(x[2]),
-        x[1] + dt * x[3] * ca.sin(x[2]),
-        x[2] + dt * x[4],
-        x[3] + dt * (-x[3] + u[0]) / tv,
-        x[4] + dt * (-x[4] + u[1]) / tw,
-        u[0],
-        u[1],
-    ] + ([u[2], u[3]] if ns else [])
+    nxt = _model_step(cfg, x, u) + ([u[2], u[3]] if ns else [])
     control, smooth = _control_terms(cfg, x, u)
     tracking, terminal, risk, map_term = _state_terms(cfg, funs, x, goal, risk_col, wpos, table)
     at_x = tracking + risk + map_term

@@ -561,6 +561,21 @@ def _step_functions(cfg: PlannerConfig, lay: _Layout, window: ReachWindow, calls
     return _StepFunctions(risk_fun, margin_fun, interp)
 
 
+def _model_step(cfg: PlannerConfig, xk: Any, uk: Any) -> list[Any]:
+    """x_{k+1} of the NLP's stage model: the unicycle with actuator lag (2)-(4) in [X, Y, psi, v, w] and the
+    applied controls [v_cmd, w_cmd] carried as the next stage's previous control."""
+    tv, tw, dt = cfg.tau_v, cfg.tau_w, cfg.dt
+    return [
+        xk[0] + dt * xk[3] * ca.cos(xk[2]),
+        xk[1] + dt * xk[3] * ca.sin(xk[2]),
+        xk[2] + dt * xk[4],
+        xk[3] + dt * (-xk[3] + uk[0]) / tv,
+        xk[4] + dt * (-xk[4] + uk[1]) / tw,
+        uk[0],
+        uk[1],
+    ]
+
+
 def _control_terms(cfg: PlannerConfig, xk: Any, uk: Any) -> tuple[Any, Any]:
     """(control, smoothness) of (26) for the controls uk of a stage whose state xk carries the previous
     control in xk[5:7] (Delta u_0 = u_0 - u_{k-1})."""
@@ -624,7 +639,7 @@ class _StageNlp:
         params = ca.vertcat(goal, ca.vec(risk_p), ca.vec(cons_p), wpos, table)
         funs = _step_functions(cfg, lay, window, calls)
         margin_fun = funs.margins
-        tv, tw, dt = cfg.tau_v, cfg.tau_w, cfg.dt
+        tw = cfg.tau_w
         terms: dict[str, Any] = {k: 0 for k in ("tracking", "control", "smoothness", "terminal", "risk", "map")}
         safety: Any = 0
         slack_sum: Any = 0
@@ -664,15 +679,8 @@ class _StageNlp:
 
         for k in range(n):
             xk, uk = X[k], U[k]
-            nxt = [
-                xk[0] + dt * xk[3] * ca.cos(xk[2]),
-                xk[1] + dt * xk[3] * ca.sin(xk[2]),
-                xk[2] + dt * xk[4],
-                xk[3] + dt * (-xk[3] + uk[0]) / tv,
-                xk[4] + dt * (-xk[4] + uk[1]) / tw,
-                uk[0],
-                uk[1],
-            ] + ([uk[lay.nu(k) - 2], uk[lay.nu(k) - 1]] if ns and (lay.slack_states or k == n - 1) else [])
+            nxt = _model_step(cfg, xk, uk) + (
+                [uk[lay.nu(k) - 2], uk[lay.nu(k) - 1]] if ns and (lay.slack_states or k == n - 1) else [])
             start = len(g)
             for i in range(lay.nx(k + 1)):
                 add(X[k + 1][i] - nxt[i], 0.0, 0.0)
