@@ -120,6 +120,8 @@ def install_acados(home: Path | None = None, *, wheel: str = WHEEL, quiet: bool 
         with zipfile.ZipFile(wheels[0]) as zf:
             for info in zf.infolist():
                 parts = Path(info.filename).parts
+                if ".." in parts or Path(info.filename).is_absolute():
+                    continue  # never write outside the staging folder
                 if len(parts) > 3 and parts[1:3] == ("purelib", "acados") and parts[0].endswith(".data"):
                     dest = staging.joinpath(*parts[2:])
                     if info.is_dir():
@@ -133,6 +135,8 @@ def install_acados(home: Path | None = None, *, wheel: str = WHEEL, quiet: bool 
         if not (staging / "acados" / "acados_template").is_dir():
             raise AcadosUnavailable(f"{wheels[0].name} holds no acados/acados_template")
         tera = staging / "acados" / "install" / "bin" / "t_renderer"
+        if not tera.is_file():
+            raise AcadosUnavailable(f"{wheels[0].name} holds no acados/install/bin/t_renderer")
         tera.chmod(0o755)
         # acados_template looks for itself under $ACADOS_SOURCE_DIR/interfaces/acados_template
         link = staging / "acados" / "install" / "interfaces" / "acados_template" / "acados_template"
