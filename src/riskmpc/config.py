@@ -133,6 +133,7 @@ class SolverConfig(_Model):
     # braking on the exact cost; math.inf: never
     acados_guard: Annotated[float, Field(ge=0)] = 1.0e-3
     acados_extra_iterations: Annotated[int, Field(ge=0, le=50)] = 0  # more RTI steps while the guard is broken
+    acados_shift_multipliers: bool = True  # shift acados' multipliers with the primal warm start (else keep them)
     acados_options: dict[str, float | int | str] = {}  # acados solver_options over riskmpc's defaults
 
 

@@ -451,14 +451,13 @@ class _Ocp:
             os.close(saved)
         return code
 
-    def read(self) -> tuple[FloatArray, FloatArray]:
+    def read_controls(self) -> FloatArray:
+        """The solution's controls (N, nu); its states are not needed: the plan is the controls' rollout."""
         s = self.solver
         cfg_, dims, out = s.nlp_config, s.nlp_dims, s.nlp_out
-        for k in range(self.lay.n + 1):
-            self._out_get(cfg_, dims, out, k, b"x", self._ptr(self.xs[k]))
-            if k < self.lay.n:
-                self._out_get(cfg_, dims, out, k, b"u", self._ptr(self.us[k]))
-        return self.xs.copy(), self.us.copy()
+        for k in range(self.lay.n):
+            self._out_get(cfg_, dims, out, k, b"u", self._ptr(self.us[k]))
+        return self.us.copy()
 
     def iterations(self) -> int:
         it = ctypes.c_int(0)
@@ -565,17 +564,18 @@ class AcadosSolver(_GradientSolver):
         for attempt in range(1 + cfg.solver.acados_extra_iterations):
             xs, us = self._iterate(ocp, lay, data, states, controls)
             ocp.set_iterate(x0, xs, us)
-            if attempt == 0:  # a shifted previous solution carries (empty) multipliers: acados keeps the real ones
+            if attempt == 0 and cfg.solver.acados_shift_multipliers:
+                # a shifted previous solution carries (empty) multipliers: acados keeps the real ones
                 ocp.shift_multipliers(warm=guess.lam_g is not None)
             code = ocp.solve()
-            xs, us = ocp.read()
+            us = ocp.read_controls()
             iters += ocp.iterations()
             status = _STATUS.get(code, f"status {code}")
-            finite = bool(np.all(np.isfinite(xs)) and np.all(np.isfinite(us)))
+            finite = bool(np.all(np.isfinite(us)))
             # RTI: one step from the guess is its result; SQP may stop at its iteration limit with a usable iterate
             ok = code == 0 or (code == 2 and self.mode == "sqp")
             if not (ok and finite):
-                controls, states = us[:, :2], xs[:, :5]
+                controls = us[:, :2]
                 break
             controls, states = clip_controls(us[:, :2], data.x0, cfg)
             slack = safety_violation(states[None], data, cfg)[0]
