@@ -16,7 +16,7 @@ $(VENV)/.base: pyproject.toml
 
 $(VENV)/.dev: $(VENV)/.base
 	$(PY) -m pip install --quiet $(TORCH) -e ".[dev,bench]"
-	$(PY) -m riskmpc.planning.acados install
+	$(PY) -m riskmpc.planning.acados install || echo "acados not installed (x86-64 Linux wheel only): its tests are skipped"
 	touch $@
 
 ## acados (the experimental solver.type = "acados"): its libraries from the comma-deps-acados wheel, without the

@@ -3,14 +3,12 @@ where acados is installed (``make acados``; CI installs it), the solver in the l
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import casadi as ca
 import numpy as np
 import pytest
 
 from riskmpc.config import merge_tables, planner_config
-from riskmpc.planning.acados import AcadosUnavailable, ocp_expressions
+from riskmpc.planning.acados import AcadosUnavailable, ocp_expressions, stage_parameters
 from riskmpc.planning.solvers import IpoptSolver, _index, _StageNlp, clip_controls, cold_guess
 from tests.helpers import problem
 
@@ -32,8 +30,8 @@ needs_acados = pytest.mark.skipif(not _acados_available(), reason="acados not in
 @pytest.mark.parametrize("seed", [0, 1])
 def test_ocp_stages_sum_to_the_nlp(constraint, seed):
     """At random points (not only dynamically consistent ones) the OCP's stage costs add up to the NLP's
-    objective, its dynamics residuals are the NLP's dynamics rows and its safety rows the NLP's, with the
-    per-stage parameters cut from the NLP's parameter vector as the solver cuts them."""
+    objective, its dynamics residuals are the NLP's dynamics rows and its safety rows the NLP's (unused slots:
+    inactive in both), with the per-stage parameters the solver gives acados (``stage_parameters``)."""
     cfg = planner_config({"risk": {"constraint": constraint}})
     cfg, data = problem(cfg, obstacles=3, static=2, seed=seed)
     solver = IpoptSolver(cfg)
@@ -51,14 +49,13 @@ def test_ocp_stages_sum_to_the_nlp(constraint, seed):
     g_nlp = np.asarray(ca.Function("g", [nlp.nlp["x"], nlp.nlp["p"]], [nlp.nlp["g"]])(z, p)).ravel()
 
     n, ns = lay.n, lay.ns
-    nr, ncons = 5 * lay.jc, 8 * lay.kc * (1 if ns else 0)
-    risk = p[3 : 3 + n * nr].reshape(n, nr)
-    cons = p[3 + n * nr : 3 + n * (nr + ncons)].reshape(n, ncons)
-    rest = p[3 + n * (nr + ncons) :]
+    stages = stage_parameters(p, lay, data.x0)
+    nr = 5 * lay.jc
+    used = [stages[k, 3 + nr : 3 + nr + 8 * lay.kc].reshape(lay.kc, 8)[:, 0] != data.x0[0] + 100.0
+            for k in range(n + 1)] if ns else None
 
     def stage_p(k: int) -> np.ndarray:
-        i = max(k - 1, 0)
-        return np.concatenate([p[:3], risk[i], cons[i], rest])
+        return stages[k]
 
     stride = 9 + 2 * ns
     xs = [z[k * stride : k * stride + 7 + ns] for k in range(n + 1)]
@@ -78,8 +75,12 @@ def test_ocp_stages_sum_to_the_nlp(constraint, seed):
         assert not nlp.rows["safe"]
         return
     h = ca.Function("h", [e.x, e.p], [e.safety])
+    assert used is not None
     for k, (a, b) in enumerate(nlp.rows["safe"], start=1):
-        np.testing.assert_allclose(g_nlp[a:b], np.asarray(h(xs[k], stage_p(k))).ravel(), atol=1e-12)
+        rows = np.asarray(h(xs[k], stage_p(k))).ravel()
+        np.testing.assert_allclose(g_nlp[a:b][used[k]], rows[used[k]], atol=1e-12)
+        # unused slots: 1 km away in the NLP, 100 m from the robot in the OCP; inactive in both
+        assert np.all(g_nlp[a:b][~used[k]] > 50.0) and np.all((rows[~used[k]] > 50.0) & (rows[~used[k]] < 1e3))
 
 
 def test_missing_acados_names_the_fix(tmp_path, monkeypatch):
@@ -95,14 +96,43 @@ def test_missing_acados_names_the_fix(tmp_path, monkeypatch):
 
 
 @needs_acados
-def test_unknown_acados_option_is_named(tmp_path):
+@pytest.mark.parametrize(("key", "value"), [("qp_solver_itre_max", 5), ("qp_solver_iter_max", "abc"),
+                                            ("hpipm_mode", "FASTEST")])
+def test_bad_acados_option_is_named_when_the_planner_is_built(tmp_path, key, value):
     from riskmpc.planning.acados import AcadosSolver
 
-    cfg = planner_config({"solver": {"type": "acados", "acados_options": {"qp_solver_itre_max": 5},
+    cfg = planner_config({"solver": {"type": "acados", "acados_options": {key: value},
                                      "codegen_dir": str(tmp_path)}})
+    with pytest.raises(ValueError, match=key):
+        AcadosSolver(cfg)
+
+
+@needs_acados
+def test_a_failed_build_is_named_and_not_retried(tmp_path, monkeypatch):
+    from riskmpc.planning.acados import AcadosSolver
+
+    monkeypatch.setenv("CC", "false")  # every compilation fails
+    cfg = planner_config({"solver": {"type": "acados", "codegen_dir": str(tmp_path)}})
     cfg, data = problem(cfg, obstacles=1, static=0)
-    with pytest.raises(ValueError, match="qp_solver_itre_max"):
-        AcadosSolver(cfg).solve(data, cold_guess(data, cfg))
+    solver = AcadosSolver(cfg)
+    with pytest.raises(AcadosUnavailable, match="could not build") as first:
+        solver.solve(data, cold_guess(data, cfg))
+    with pytest.raises(AcadosUnavailable) as second:
+        solver.solve(data, cold_guess(data, cfg))
+    assert second.value is first.value
+
+
+@needs_acados
+def test_symbolic_costs_of_the_acados_solver(tmp_path):
+    from riskmpc.planning.acados import AcadosSolver
+
+    cfg = planner_config({"solver": {"type": "acados", "codegen_dir": str(tmp_path)}})
+    cfg, data = problem(cfg, obstacles=2, static=1)
+    guess = cold_guess(data, cfg)
+    ours = AcadosSolver(cfg).symbolic_costs(data, guess.states, guess.controls)
+    ref = IpoptSolver(planner_config({"solver": {"codegen_dir": str(tmp_path)}})).symbolic_costs(
+        data, guess.states, guess.controls)
+    assert ours == pytest.approx(ref)
 
 
 @needs_acados
@@ -182,6 +212,7 @@ def test_install_unpacks_acados_without_the_vendored_casadi(tmp_path, monkeypatc
     """The installer keeps the wheel's acados package (libraries, template, renderer) and nothing else: not
     its casadi, not a member that would land outside the target."""
     import subprocess
+    import tempfile
     import zipfile
 
     from riskmpc.planning import acados
@@ -196,15 +227,14 @@ def test_install_unpacks_acados_without_the_vendored_casadi(tmp_path, monkeypatc
         f"{data}/acados/../../../../evil.py": "x",
     }
 
-    def fake_pip(cmd, **kwargs):
-        dest = Path(cmd[cmd.index("-d") + 1])
+    def fake_download(wheel, dest):
         with zipfile.ZipFile(dest / "comma_deps_acados-0.2.2.post92-py3-none-any.whl", "w") as zf:
             for name, text in members.items():
                 zf.writestr(name, text)
-        return subprocess.CompletedProcess(cmd, 0, "", "")
 
-    monkeypatch.setattr(acados.subprocess, "run", fake_pip)
-    home = acados.install_acados(tmp_path / "home")
+    (tmp_path / "t").mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "t"))  # an escaping member would land in tmp_path
+    home = acados.install_acados(tmp_path / "home", download=fake_download)
     assert (home / "acados" / "acados_template" / "__init__.py").is_file()
     assert (home / "acados" / "install" / "lib" / "libacados.so").is_file()
     tera = home / "acados" / "install" / "bin" / "t_renderer"
@@ -215,15 +245,14 @@ def test_install_unpacks_acados_without_the_vendored_casadi(tmp_path, monkeypatc
     assert not list(tmp_path.rglob("evil.py"))
     assert (home / "INSTALLED").read_text().strip() == acados.WHEEL
 
-    def no_pip(cmd, **kwargs):
-        raise AssertionError("pip called for an installed acados")
+    def no_download(wheel, dest):
+        raise AssertionError("downloaded again for an installed acados")
 
-    monkeypatch.setattr(acados.subprocess, "run", no_pip)
-    acados.install_acados(tmp_path / "home")  # installed: kept
+    acados.install_acados(tmp_path / "home", download=no_download)  # installed: kept
 
     def failing_pip(cmd, **kwargs):
         return subprocess.CompletedProcess(cmd, 1, "", "ERROR: No matching distribution found")
 
-    monkeypatch.setattr(acados.subprocess, "run", failing_pip)
+    monkeypatch.setattr(acados.subprocess, "run", failing_pip)  # the default download: pip
     with pytest.raises(AcadosUnavailable, match="No matching distribution"):
         acados.install_acados(tmp_path / "other")

@@ -933,6 +933,11 @@ class _GradientSolver:
     uses_duals = True  # the solver warm-starts from lam_x0 / lam_g0
     slack_states = True  # the NLP layout (see the module docstring)
 
+    @property
+    def nlp_plugin(self) -> str:
+        """The CasADi plugin of the stage NLP (``_get``; also behind ``symbolic_costs``)."""
+        return self.plugin
+
     def __init__(self, cfg: PlannerConfig, obstacle_capacity: int = 8, static_capacity: int | None = None) -> None:
         self.cfg = cfg
         self.n = cfg.prediction_horizon
@@ -988,7 +993,7 @@ class _GradientSolver:
     def _get(self, lay: _Layout) -> _StageNlp:
         nlp = self._nlps.get(lay)
         if nlp is None:
-            nlp = _StageNlp(self.cfg, lay, self.window, self.plugin)
+            nlp = _StageNlp(self.cfg, lay, self.window, self.nlp_plugin)
             self._nlps[lay] = nlp
             self.builds += 1
             if self.cfg.solver.codegen:
