@@ -105,7 +105,8 @@ class GridConfig(_Model):
 
 class SolverConfig(_Model):
     """The MPC solver. ``ipopt`` and ``fatrop`` solve the same stage-wise NLP (gradient-based interior
-    points; fatrop exploits the stage structure), ``sampling`` is MPPI on the exact piecewise cost."""
+    points; fatrop exploits the stage structure), ``acados`` (experimental, ``make acados``) the same NLP as an
+    acados OCP by real-time iterations, ``sampling`` is MPPI on the exact piecewise cost."""
 
     type: Literal["ipopt", "fatrop", "acados", "sampling"] = "ipopt"
     max_iter: Annotated[int, Field(ge=1)] = 80

@@ -195,10 +195,12 @@ def static_points(
         return np.zeros((0, 2))
     # only the cells whose centre can lie within radius (one cell of slack each side); row-major order kept
     ny, nx = probabilities.shape
-    lo_x = max(0, int(math.floor((center[0] - radius - origin[0]) / resolution)) - 1)
-    hi_x = min(nx, int(math.ceil((center[0] + radius - origin[0]) / resolution)) + 1)
-    lo_y = max(0, int(math.floor((center[1] - radius - origin[1]) / resolution)) - 1)
-    hi_y = min(ny, int(math.ceil((center[1] + radius - origin[1]) / resolution)) + 1)
+    lo_x, hi_x, lo_y, hi_y = 0, nx, 0, ny
+    if math.isfinite(radius):
+        lo_x = max(0, int(math.floor((center[0] - radius - origin[0]) / resolution)) - 1)
+        hi_x = min(nx, int(math.ceil((center[0] + radius - origin[0]) / resolution)) + 1)
+        lo_y = max(0, int(math.floor((center[1] - radius - origin[1]) / resolution)) - 1)
+        hi_y = min(ny, int(math.ceil((center[1] + radius - origin[1]) / resolution)) + 1)
     if lo_x >= hi_x or lo_y >= hi_y:
         return np.zeros((0, 2))
     iy, ix = np.nonzero(probabilities[lo_y:hi_y, lo_x:hi_x] > threshold)

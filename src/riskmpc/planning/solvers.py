@@ -262,6 +262,18 @@ def reach_bound(x0: FloatArray, cfg: PlannerConfig) -> float:
 
 
 # --------------------------------------------------------------------------------------------- map window
+def _blur_rows(cells: np.ndarray, width: int, c0: int, n: int | None = None) -> FloatArray:
+    """Rows (len(cells), width) of the 1-D Gaussian blur of one cell (``mode="nearest"`` at the ends of an axis
+    of n cells, default width) for the given cells, over the columns c0 .. c0 + width - 1."""
+    n = width if n is None else n
+    w = _BLUR_WEIGHTS
+    rad = (w.size - 1) // 2
+    src = np.clip(cells[:, None] + np.arange(-rad, rad + 1)[None, :], 0, n - 1) - c0  # (k, taps)
+    mat = np.zeros((cells.size, width))
+    np.add.at(mat, (np.repeat(np.arange(cells.size), w.size), src.ravel()), np.tile(w, cells.size))
+    return mat
+
+
 class ReachWindow:
     """The map term's table: R = alpha p~ + beta D + gamma U of (16)-(18) on the nodes of a square window
     around the robot, for the bilinear interpolant of the NLP.
@@ -298,24 +310,23 @@ class ReachWindow:
 
     def _kernel(self, i0: int, k: int, n: int) -> tuple[FloatArray, int, int]:
         """Blur matrix (k, c1 - c0) of the window cells i0 .. i0 + k - 1 over the grid cells c0 .. c1 - 1: rows
-        of the grid axis' whole blur matrix (built once per axis length n)."""
+        of the grid axis' whole blur matrix (built once per axis length n <= 512; longer axes build the
+        window's rows directly, the same numbers)."""
         key = (i0, k, n)
         hit = self._kernels.get(key)
         if hit is not None:
             return hit
-        full = self._axis_blur.get(n)
-        if full is None:
-            w = _BLUR_WEIGHTS
-            rad = (w.size - 1) // 2
-            src = np.clip(np.arange(n)[:, None] + np.arange(-rad, rad + 1)[None, :], 0, n - 1)  # (n, taps)
-            full = np.zeros((n, n))
-            np.add.at(full, (np.repeat(np.arange(n), w.size), src.ravel()), np.tile(w, n))
-            self._axis_blur[n] = full
         rad = (_BLUR_WEIGHTS.size - 1) // 2
         cells = np.clip(np.arange(i0, i0 + k), 0, n - 1)
         c0 = max(0, int(cells[0]) - rad)
         c1 = min(n, int(cells[-1]) + rad + 1)
-        mat = full[cells, c0:c1]
+        if n <= 512:
+            full = self._axis_blur.get(n)
+            if full is None:
+                full = self._axis_blur[n] = _blur_rows(np.arange(n), n, 0)
+            mat = full[cells, c0:c1]
+        else:
+            mat = _blur_rows(cells, c1 - c0, c0, n)
         if len(self._kernels) > 4096:
             self._kernels.clear()
         self._kernels[key] = (mat, c0, c1)
