@@ -9,6 +9,7 @@ import pytest
 
 from riskmpc.config import merge_tables, planner_config
 from riskmpc.planning.acados import AcadosUnavailable, ocp_expressions, stage_parameters
+from riskmpc.planning.problem import evaluate_costs
 from riskmpc.planning.solvers import IpoptSolver, _index, _StageNlp, clip_controls, cold_guess
 from tests.helpers import problem
 
@@ -193,7 +194,7 @@ def test_acados_plan_is_the_rollout_of_its_controls_and_guarded(tmp_path):
     cfg = planner_config({"solver": {"type": "acados", "codegen_dir": str(tmp_path), "max_solve_ms": 1e5}})
     cfg, data = problem(cfg, obstacles=3, static=2, seed=4)
     solver = AcadosSolver(cfg)
-    solved = 0
+    solved = guarded = 0
     for seed in range(6):
         _, data = problem(cfg, obstacles=3, static=2, seed=seed)
         out = solver.solve(data, cold_guess(data, cfg))
@@ -205,7 +206,14 @@ def test_acados_plan_is_the_rollout_of_its_controls_and_guarded(tmp_path):
         np.testing.assert_allclose(out.states, x, atol=1e-12)
         worst = float(safety_violation(x[None], data, cfg).max())
         assert worst <= cfg.solver.acados_guard or "best rollout" in out.message, (seed, worst, out.message)
-    assert solved >= 3
+        if "best rollout" in out.message:  # the guard ran: its choice is the cheapest candidate
+            guarded += 1
+            brake = np.zeros_like(out.controls)
+            others = [clip_controls(c, data.x0, cfg) for c in (cold_guess(data, cfg).controls, brake)]
+            costs = [sum(evaluate_costs(xx[None], uu[None], data, cfg).values())[0] for uu, xx in others]
+            chosen = sum(evaluate_costs(x[None], u[None], data, cfg).values())[0]
+            assert chosen <= min(costs) + 1e-9
+    assert solved >= 3 and guarded >= 1
 
 
 def test_install_unpacks_acados_without_the_vendored_casadi(tmp_path, monkeypatch):
