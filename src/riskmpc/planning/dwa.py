@@ -49,7 +49,7 @@ from riskmpc.dynamics import UnicycleParams, rollout
 from riskmpc.mapping.occupancy import OccupancyGridMap
 from riskmpc.planning.planner import perceive, perceived_static_points, scan_points
 from riskmpc.planning.problem import ProblemData, aggregate_risk
-from riskmpc.planning.solvers import clip_controls
+from riskmpc.planning.solvers import brake_plan, brake_speed, clip_controls
 from riskmpc.prediction.cv import StaticPredictor
 from riskmpc.types import Control, FloatArray, Observation, PlanResult, PlanStatus, Prediction, wrap_angle
 
@@ -202,7 +202,7 @@ class DWAPlanner:
         u = np.repeat(cand[:, None, :], n, axis=1)
         u, traj = clip_controls(u, x0, cfg)  # (S, n, 2), (S, n+1, 5)
         # admissibility: one period of the command, then braking (Fox et al.'s V_a, with the lag model (4))
-        v_brake = 0.0 if cfg.v_min <= 0.0 <= cfg.v_max else cfg.v_min
+        v_brake = brake_speed(cfg)
         ub = u.copy()
         ub[:, 1:, 0] = v_brake
         ub[:, 1:, 1] = 0.0
@@ -232,9 +232,7 @@ class DWAPlanner:
             terms = {k: float(v[best]) for k, v in scores.items()}
         else:
             best = -1
-            braking = np.zeros((n, 2))
-            braking[:, 0] = v_brake
-            controls, states = clip_controls(braking, x0, cfg)
+            controls, states = brake_plan(x0, cfg, n)
             status = PlanStatus.FALLBACK
             terms = dict.fromkeys(scores, 0.0)
         solve_ms = (time.perf_counter() - t0) * 1e3

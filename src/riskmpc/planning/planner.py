@@ -26,6 +26,7 @@ from riskmpc.planning.solvers import (
     Guess,
     SolveOutput,
     Solver,
+    brake_plan,
     clip_controls,
     cold_guess,
     make_solver,
@@ -286,13 +287,6 @@ class Planner:
             return obs.robot.heading
         return math.atan2(dy, dx)
 
-    def _brake(self, x0: FloatArray) -> tuple[FloatArray, FloatArray]:
-        cfg = self.cfg
-        v_brake = 0.0 if cfg.v_min <= 0.0 <= cfg.v_max else cfg.v_min
-        u = np.zeros((cfg.prediction_horizon, 2))
-        u[:, 0] = v_brake
-        return clip_controls(u, x0, cfg)
-
     def _problem(self, obs: Observation, prediction: Prediction) -> ProblemData:
         cfg = self.cfg
         x0 = obs.robot.as_array()
@@ -354,7 +348,7 @@ class Planner:
         if out is None:
             if cfg.solver.strict:
                 raise PlanningError(f"no valid plan: {attempts}")
-            controls, states = self._brake(data.x0)
+            controls, states = brake_plan(data.x0, cfg)
             status = PlanStatus.FALLBACK
             self._prev = None
         else:

@@ -96,6 +96,8 @@ __all__ = [
     "SamplingSolver",
     "SolveOutput",
     "Solver",
+    "brake_plan",
+    "brake_speed",
     "clip_controls",
     "codegen_cache_dir",
     "cold_guess",
@@ -200,6 +202,20 @@ def clip_controls(controls: FloatArray, x0: FloatArray, cfg: PlannerConfig) -> t
         u[..., i, 1] = np.clip(u[..., i, 1], lo, hi)
         states[..., i + 1, :] = step(states[..., i, :], u[..., i, :], cfg.dt, params)
     return u, states
+
+
+def brake_speed(cfg: PlannerConfig) -> float:
+    """v_cmd of braking: 0 when the limits (28) allow it, else v_min."""
+    return 0.0 if cfg.v_min <= 0.0 <= cfg.v_max else cfg.v_min
+
+
+def brake_plan(x0: FloatArray, cfg: PlannerConfig, n: int | None = None) -> tuple[FloatArray, FloatArray]:
+    """The braking command (brake_speed, w_cmd = 0) held for n steps (default N_p), projected onto the limits
+    along its rollout from x0: (controls (n, 2), states (n+1, 5)), as ``clip_controls``. The planners'
+    fallback and a candidate of the time-limited solves."""
+    u = np.zeros((cfg.prediction_horizon if n is None else int(n), 2))
+    u[:, 0] = brake_speed(cfg)
+    return clip_controls(u, x0, cfg)
 
 
 def _clip_batch(u: FloatArray, x0: FloatArray, cfg: PlannerConfig, states: FloatArray) -> None:
@@ -1317,9 +1333,7 @@ class _GradientSolver:
         cands = [("warm start", *clip_controls(guess.controls, data.x0, cfg))]
         if controls is not None:
             cands.append(("iterate", *clip_controls(controls, data.x0, cfg)))
-        brake = np.zeros((self.n, 2))  # the planner's fallback command: stop (or v_min), w = 0
-        brake[:, 0] = 0.0 if cfg.v_min <= 0.0 <= cfg.v_max else cfg.v_min
-        cands.append(("brake", *clip_controls(brake, data.x0, cfg)))
+        cands.append(("brake", *brake_plan(data.x0, cfg, self.n)))  # the planner's fallback command
         terms = evaluate_costs(np.stack([c[2] for c in cands]), np.stack([c[1] for c in cands]), data, cfg)
         costs = np.sum(list(terms.values()), axis=0)  # (candidates,)
         how, u, x = cands[int(np.argmin(costs))]  # the first of equal costs: plans before braking
