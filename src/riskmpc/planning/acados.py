@@ -473,9 +473,10 @@ class _Ocp:
         for k in range(self.lay.n + 1):
             self._params(cap, k, self._ptr(self.p[k]), self.np_stage)
 
-    def set_iterate(self, x0: FloatArray, xs: FloatArray, us: FloatArray) -> None:
+    def set_iterate(self, xs: FloatArray, us: FloatArray) -> None:
+        """The iterate (x (N+1, nx), u (N, nu)) into the solver; x_0 is also fixed by its bounds."""
         s = self.solver
-        self.x0[:] = x0
+        self.x0[:] = xs[0]
         self.xs[:] = xs
         self.us[:] = us
         cfg_, dims, out, inn = s.nlp_config, s.nlp_dims, s.nlp_out, s.nlp_in
@@ -619,19 +620,14 @@ class AcadosSolver(_GradientSolver):
 
     def _iterate(self, ocp: _Ocp, lay: _Layout, data: ProblemData, states: FloatArray, controls: FloatArray
                  ) -> tuple[FloatArray, FloatArray]:
-        """The OCP's (x, u) (N+1, 9), (N, 4) for states (N+1, 5) and controls (N, 2), slacks at their minimum."""
+        """The OCP's (x, u) (N+1, 9), (N, 4) for states (N+1, 5) and controls (N, 2), slacks at their minimum:
+        the IPOPT layout's decision vector (``pack``) cut into its uniform stages [x_k, u_k]."""
         n, ns = self.n, lay.ns
-        slack0 = self._slack_guess(states) if ns else np.zeros((n, 0))
-        xs = np.zeros((n + 1, ocp.nx))
-        xs[:, :5] = states
-        xs[0, :5] = data.x0
-        xs[0, 5:7] = data.u_prev
-        xs[1:, 5:7] = controls
-        xs[1:, 7 : 7 + ns] = slack0
-        us = np.zeros((n, ocp.nu))
-        us[:, :2] = controls
-        us[:, 2 : 2 + ns] = slack0
-        return xs, us
+        z = self.pack(lay, data, states, controls, self._slack_guess(states) if ns else None)
+        stages = z[: n * (ocp.nx + ocp.nu)].reshape(n, ocp.nx + ocp.nu)
+        xs = np.vstack([stages[:, : ocp.nx], z[n * (ocp.nx + ocp.nu) :]])
+        xs[0, :5] = data.x0  # x_0 is the measured state, whatever the guess starts from
+        return xs, stages[:, ocp.nx :].copy()
 
     def solve(self, data: ProblemData, guess: Guess) -> SolveOutput:
         t0 = time.perf_counter()
@@ -640,8 +636,6 @@ class AcadosSolver(_GradientSolver):
         t_build = time.perf_counter()
         ocp = self._get_ocp(lay)
         t_build = time.perf_counter() - t_build
-        x0 = np.zeros(ocp.nx)
-        x0[:5], x0[5:7] = data.x0, data.u_prev
         ocp.set_params(p, data.x0)
         guard = cfg.solver.acados_guard
         states, controls = guess.states, guess.controls
@@ -655,7 +649,7 @@ class AcadosSolver(_GradientSolver):
         # the exact cost, as a time-limited solve does.
         for attempt in range(1 + cfg.solver.acados_extra_iterations):
             xs, us = self._iterate(ocp, lay, data, states, controls)
-            ocp.set_iterate(x0, xs, us)
+            ocp.set_iterate(xs, us)
             if attempt == 0:  # a shifted previous solution carries (empty) multipliers: acados keeps the real ones
                 ocp.shift_multipliers(warm=guess.lam_g is not None, shift=cfg.solver.acados_shift_multipliers)
             code = ocp.solve()
