@@ -23,11 +23,11 @@ from riskmpc.prediction.neural.calibration import (
     mahalanobis_sq,
 )
 from riskmpc.prediction.neural.checkpoint import load_checkpoint, save_checkpoint
+from riskmpc.prediction.neural.inference import NumpyEnsemble
 from riskmpc.prediction.neural.losses import displacement_nll, gaussian_nll, get_loss, mse_loss
 from riskmpc.prediction.neural.models import (
     ARCHITECTURES,
     EnsembleModel,
-    FusedEnsemble,
     ModelFingerprint,
     TrajectoryModel,
     build_model,
@@ -91,7 +91,7 @@ def test_ensemble_is_the_mixture_of_its_members(tmp_path: Path) -> None:
 @pytest.mark.parametrize(("members", "layers", "neighbours", "cv_residual", "batch"),
                          [(1, 1, 0, True, 5), (3, 1, 3, True, 5), (2, 2, 3, False, 5), (3, 3, 0, True, 5),
                           (2, 3, 1, True, 1)])
-def test_fused_ensemble_predicts_like_its_members(arch: str, members: int, layers: int, neighbours: int,
+def test_numpy_ensemble_predicts_like_its_members(arch: str, members: int, layers: int, neighbours: int,
                                                   cv_residual: bool, batch: int) -> None:
     torch.manual_seed(5)
     models = [
@@ -104,7 +104,7 @@ def test_fused_ensemble_predicts_like_its_members(arch: str, members: int, layer
             for p in m.parameters():
                 p.add_(0.3 * torch.randn_like(p))
     model = models[0] if members == 1 else EnsembleModel(models)
-    fused = FusedEnsemble(model)
+    fast = NumpyEnsemble(model)
     x = torch.cumsum(torch.randn(batch, 6, 2) * 0.4, dim=1) + 3.0
     nb = x[:, -1][:, None, None, :] + torch.randn(batch, neighbours, 2, 2)
     mask = torch.rand(batch, neighbours) > 0.4
@@ -112,22 +112,28 @@ def test_fused_ensemble_predicts_like_its_members(arch: str, members: int, layer
     cases = cases if neighbours else [(None, None)]
     for n_in, m_in in cases:
         want = model.predict(x, n_in, m_in)
-        got = fused.predict(x, n_in, m_in)
+        got = fast.predict(x.numpy(), None if n_in is None else n_in.numpy(), None if m_in is None else m_in.numpy())
         for w, g in zip(want, got, strict=True):
-            torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-5)
-    assert FusedEnsemble.fusable(model)
+            assert g.dtype == np.float32 and g.shape == tuple(w.shape)
+            np.testing.assert_allclose(g, w.numpy(), rtol=1e-5, atol=1e-5)
+    assert NumpyEnsemble.supports(model)
     with pytest.raises(ValueError, match="positions must have shape"):
-        fused.predict(x[:, 1:])
+        fast.predict(x[:, 1:].numpy())
+    if neighbours:
+        with pytest.raises(ValueError, match="neighbours must have shape"):
+            fast.predict(x.numpy(), nb[:, :, :1].numpy(), mask.numpy())
+        with pytest.raises(ValueError, match="mask must have shape"):
+            fast.predict(x.numpy(), nb.numpy(), mask[:, :, None].numpy())
 
 
-def test_members_of_other_widths_are_not_fused_and_the_predictor_still_works() -> None:
+def test_members_of_other_widths_are_not_stacked_and_the_predictor_still_works() -> None:
     torch.manual_seed(6)
     ens = EnsembleModel([TrajectoryModel("gru", 4, 3, hidden=8), TrajectoryModel("gru", 4, 3, hidden=6)])
-    assert not FusedEnsemble.fusable(ens)
+    assert not NumpyEnsemble.supports(ens)
     with pytest.raises(ValueError, match="same arch"):
-        FusedEnsemble(ens)
+        NumpyEnsemble(ens)
     nested = EnsembleModel([TrajectoryModel("gru", 4, 3, hidden=8), ens])  # type: ignore[list-item]
-    assert not FusedEnsemble.fusable(nested)
+    assert not NumpyEnsemble.supports(nested)
     pred = NeuralPredictor(ens, {"dt": 0.4})
     out = pred.predict([_track(0, 30), _track(1, 25)], 3, 0.4)
     assert out.sources == ("gru", "gru")
@@ -137,16 +143,16 @@ def test_members_of_other_widths_are_not_fused_and_the_predictor_still_works() -
 
 
 def test_predictor_follows_weights_changed_after_construction() -> None:
-    """The fused copy follows every way of changing the model: in place, new objects, members, scales."""
+    """The NumPy copy follows every way of changing the model: in place, new objects, members, scales."""
     torch.manual_seed(9)
     members = [TrajectoryModel("gru", 5, 4, hidden=8, neighbours=2).eval() for _ in range(2)]
     pred = NeuralPredictor(EnsembleModel(members), {"dt": 0.4})
     tr = [_track(0, 30), _track(1, 25), _track(2, 28, v=(0.3, 0.8))]
 
-    def reference() -> np.ndarray:  # what the unfused model predicts now
+    def reference() -> np.ndarray:  # what the torch model predicts now
         fresh = NeuralPredictor(pred.model, pred.metadata)
-        fresh._fused_of = ModelFingerprint(pred.model)  # no fused copy: the model's own predict
-        fresh._fused = None
+        fresh._fast_of = ModelFingerprint(pred.model)  # no NumPy copy: the torch model's own predict
+        fresh._fast = None
         return fresh.predict(tr, 4, 0.4).mean
 
     def check(label: str) -> None:
@@ -178,7 +184,7 @@ def test_predictor_of_a_model_made_in_inference_mode() -> None:
         model = TrajectoryModel("gru", 5, 4, hidden=8).eval()
     pred = NeuralPredictor(model, {"dt": 0.4})
     out = pred.predict([_track(0, 30)], 4, 0.4)
-    assert out.sources == ("gru",) and isinstance(pred._inference_model(), FusedEnsemble)
+    assert out.sources == ("gru",) and isinstance(pred._inference_model(), NumpyEnsemble)
     hist = torch.as_tensor(pred.histories([_track(0, 30)])[0], dtype=torch.float32)
     mean, _ = model.predict(hist - hist[:, -1:])
     np.testing.assert_allclose(out.mean[0], _track(0, 30).positions[-1] + mean[0].numpy(), rtol=1e-5)
@@ -517,5 +523,13 @@ def test_shipped_models_load(protocol: str, dt: float) -> None:
     assert np.all(np.linalg.eigvalsh(out.cov) > 0)
     # a walker at 1 m/s is predicted to keep walking roughly the same way
     assert 0.5 * 12 * dt < out.mean[0, -1, 0] - tracks[0].last_position[0] < 1.5 * 12 * dt
+    # the NumPy forward pass the predictor runs gives the torch ensemble's numbers (social pooling included)
+    assert isinstance(pred._inference_model(), NumpyEnsemble)
+    torch_pred = NeuralPredictor.shipped(protocol)
+    torch_pred._fast_of, torch_pred._fast = ModelFingerprint(torch_pred.model), None
+    crowd = [_track(i, 40, dt=dt, v=(0.3 * math.cos(i), 0.3 * math.sin(i))) for i in range(8)]
+    want, got = torch_pred.predict(crowd, 12, dt), pred.predict(crowd, 12, dt)
+    np.testing.assert_allclose(got.mean, want.mean, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(got.cov, want.cov, rtol=1e-4, atol=1e-8)
     with pytest.raises(ValueError, match="protocol must be one of"):
         NeuralPredictor.shipped("fast")

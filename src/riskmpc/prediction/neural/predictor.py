@@ -8,8 +8,10 @@
    positions at t_last - dt_m and t_last (interpolated; the earlier one equals the later one when the
    neighbour's track starts after t_last - dt_m, as in training); the K nearest enter the network.
 2. Network. Mean offsets mu_k and covariances Sigma_k at tau_k = k dt_m after the last stamp
-   (k = 1 .. N_p), all obstacles in one batched forward pass (one torch thread); each Sigma_k is
-   multiplied by the calibration scale s_k of the checkpoint.
+   (k = 1 .. N_p), all obstacles in one batched forward pass (in NumPy, ``NumpyEnsemble``: the torch model's
+   numbers up to float32 rounding at a fraction of its call overhead; the torch model itself, on one thread,
+   for ensembles whose members cannot be stacked); each Sigma_k is multiplied by the calibration scale s_k
+   of the checkpoint.
 3. Time mapping. The requested times are tau_i = (now - t_last) + i dt, i = 1 .. horizon, so the horizon
    and dt may differ from the model's:
    * 0 <= tau <= N_p dt_m: linear interpolation of mean and covariance between grid points, with the
@@ -36,7 +38,8 @@ import torch
 
 from riskmpc.prediction.base import Predictor, group_by_stamps
 from riskmpc.prediction.neural.checkpoint import load_checkpoint
-from riskmpc.prediction.neural.models import AnyModel, EnsembleModel, FusedEnsemble, ModelFingerprint, TrajectoryModel
+from riskmpc.prediction.neural.inference import NumpyEnsemble
+from riskmpc.prediction.neural.models import AnyModel, EnsembleModel, ModelFingerprint, TrajectoryModel
 from riskmpc.types import FloatArray, Prediction, Track
 
 __all__ = ["FALLBACK_SOURCE", "PROTOCOLS", "NeuralPredictor", "shipped_model_path"]
@@ -121,8 +124,8 @@ class NeuralPredictor:
         if not (math.isfinite(min_std) and min_std > 0):
             raise ValueError(f"min_std must be positive and finite, got {min_std!r}")
         self.model = model.eval()
-        self._fused: FusedEnsemble | None = None
-        self._fused_of: ModelFingerprint | None = None
+        self._fast: NumpyEnsemble | None = None
+        self._fast_of: ModelFingerprint | None = None
         self.metadata = metadata
         self.model_dt = float(dt)
         self.obs_length = model.obs_length
@@ -206,31 +209,37 @@ class NeuralPredictor:
         """Calibrated offsets (B, N_p, 2) from the last position and covariances (B, N_p, 2, 2)."""
         origin = hist[:, -1:, :]
         rel = hist - origin
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)  # a tiny forward pass: one thread avoids spinning against the solver
-        try:
-            with torch.inference_mode():
-                mean, cov = self._inference_model().predict(
-                    torch.as_tensor(rel, dtype=torch.float32),
-                    torch.as_tensor(neighbours - origin[:, :, None, :], dtype=torch.float32),
-                    torch.as_tensor(mask),
-                )
-        finally:
-            torch.set_num_threads(threads)
-        mean_np = mean.double().numpy()
-        cov_np = cov.double().numpy()
+        nb_rel = neighbours - origin[:, :, None, :]
+        net = self._inference_model()
+        if isinstance(net, NumpyEnsemble):
+            mean_f, cov_f = net.predict(rel, nb_rel, mask)
+            mean_np, cov_np = mean_f.astype(float), cov_f.astype(float)
+        else:
+            threads = torch.get_num_threads()
+            torch.set_num_threads(1)  # a tiny forward pass: one thread avoids spinning against the solver
+            try:
+                with torch.inference_mode():
+                    mean, cov = net.predict(
+                        torch.as_tensor(rel, dtype=torch.float32),
+                        torch.as_tensor(nb_rel, dtype=torch.float32),
+                        torch.as_tensor(mask),
+                    )
+            finally:
+                torch.set_num_threads(threads)
+            mean_np, cov_np = mean.double().numpy(), cov.double().numpy()
         cov_np = 0.5 * (cov_np + np.swapaxes(cov_np, -1, -2)) * self.scales[None, :, None, None]
         return mean_np, cov_np
 
-    def _inference_model(self) -> AnyModel | FusedEnsemble:
-        """The members fused into one network (``FusedEnsemble``: the same numbers with one call per layer),
-        rebuilt whenever ``self.model`` changed (``ModelFingerprint``: replaced, a weight edited in place or
-        replaced, a member swapped, a scale changed); the model itself when its members cannot be fused."""
+    def _inference_model(self) -> AnyModel | NumpyEnsemble:
+        """The model's weights copied for NumPy inference (``NumpyEnsemble``: the same numbers without torch's
+        per-call overhead), rebuilt whenever ``self.model`` changed (``ModelFingerprint``: replaced, a weight
+        edited in place or replaced, a member swapped, a scale changed); the model itself when its members
+        cannot be stacked (different widths, say)."""
         model = self.model
-        if self._fused_of is None or not self._fused_of.matches(model):
-            self._fused = FusedEnsemble(model) if FusedEnsemble.fusable(model) else None
-            self._fused_of = ModelFingerprint(model)
-        return self._fused if self._fused is not None else model
+        if self._fast_of is None or not self._fast_of.matches(model):
+            self._fast = NumpyEnsemble(model) if NumpyEnsemble.supports(model) else None
+            self._fast_of = ModelFingerprint(model)
+        return self._fast if self._fast is not None else model
 
     def _map_times(
         self, offsets: FloatArray, cov: FloatArray, tau: FloatArray

@@ -1,0 +1,263 @@
+"""Inference of a trained model in NumPy: the forward pass of ``TrajectoryModel.predict`` /
+``EnsembleModel.predict`` (eq. (10)-(14), mixture moments of the ensemble) without torch's per-call overhead.
+
+A planning step predicts ~10 obstacles: every layer of the network is then a product of a few thousand
+numbers, and torch spends most of its time dispatching (~70 calls of 5-20 us for the shipped 2-member GRU,
+0.85 ms alone and ~1.3 ms inside the closed loop). ``NumpyEnsemble`` copies the weights once into float32
+arrays stacked over the members, (M, in, out) per layer, and runs the same arithmetic with one NumPy call per
+operation for all members at once (``numpy.matmul`` over the member axis: no block-diagonal zeros). The
+numbers are those of the torch model up to float32 rounding (tested for every architecture, depth, social
+pooling and ensemble size); the model stays the source of truth and training never sees this class.
+
+Exact rewritings used (each is an identity in real arithmetic, and scaling by 0.5 is exact in floating
+point): the logistic gates sigma(x) = (1 + tanh(x / 2)) / 2, with the 1/2 folded into the gate weights; the
+members' input scales (features / displacement_scale, neighbour features / their scales) folded into the
+first weights; softplus(x) = logaddexp(0, x).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from riskmpc.prediction.neural.models import (
+    _CHOL_EPS,
+    _CHOL_SHIFT,
+    _FEATURES,
+    AnyModel,
+    EnsembleModel,
+    TrajectoryModel,
+)
+
+__all__ = ["NumpyEnsemble"]
+
+F32 = np.float32
+
+
+def _members(model: AnyModel) -> list[TrajectoryModel]:
+    raw = list(model.members) if isinstance(model, EnsembleModel) else [model]
+    return [m for m in raw if isinstance(m, TrajectoryModel)]
+
+
+def _layers(module: torch.nn.Module | None) -> list[torch.nn.Module]:
+    assert isinstance(module, torch.nn.Sequential)
+    return list(module)
+
+
+def _arr(t: torch.Tensor) -> np.ndarray:
+    return t.detach().to(torch.float32).cpu().numpy().copy()
+
+
+def _stack_linear(layers: list[torch.nn.Module], col_scale: list[np.ndarray] | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """nn.Linear of every member -> weights (M, in, out) for ``x @ W`` (input columns scaled by
+    ``col_scale[m]``) and biases (M, 1, out)."""
+    ws, bs = [], []
+    for k, lin in enumerate(layers):
+        assert isinstance(lin, torch.nn.Linear)
+        w = _arr(lin.weight).T  # (in, out)
+        if col_scale is not None:
+            w = w * col_scale[k][:, None]
+        ws.append(w)
+        bs.append(_arr(lin.bias)[None, :])
+    return np.ascontiguousarray(np.stack(ws), dtype=F32), np.ascontiguousarray(np.stack(bs), dtype=F32)
+
+
+class NumpyEnsemble:
+    """A ``TrajectoryModel`` or an ``EnsembleModel`` of them, for inference in NumPy; see the module docstring.
+
+    Built from the model (``NumpyEnsemble(model)``; the arrays are copies: ``NeuralPredictor`` rebuilds it when
+    ``ModelFingerprint`` says the model changed). The members must share their architecture, width, depth,
+    ``cv_residual``, neighbours and lengths (``supports`` says whether they do); their scales may differ."""
+
+    def __init__(self, model: AnyModel) -> None:
+        if not self.supports(model):
+            raise ValueError(
+                "ensemble members must all be TrajectoryModels of the same arch, hidden, layers, cv_residual, "
+                "neighbours and lengths for NumPy inference"
+            )
+        members = _members(model)
+        first = members[0]
+        self.arch, self.obs_length, self.pred_length = first.arch, first.obs_length, first.pred_length
+        self.neighbours, self.cv_residual, self.members = first.neighbours, first.cv_residual, len(members)
+        self.hidden, self.layers = first.hidden, first.layers
+        scale = np.array([float(m.displacement_scale.item()) for m in members])
+        self.scale = scale.astype(F32)  # (M,), m
+        inv = 1.0 / scale
+        h = self.hidden
+        self._rnn: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._mlp: list[tuple[np.ndarray, np.ndarray]] = []
+        if first.arch in ("gru", "lstm"):
+            gates = 3 if first.arch == "gru" else 4
+            # rows of the logistic gates, halved: sigma(x) = (1 + tanh(x / 2)) / 2
+            half = np.ones(gates * h)
+            if first.arch == "gru":
+                half[: 2 * h] = 0.5  # r, z (n is a tanh)
+            else:
+                half[: 2 * h] = 0.5  # i, f
+                half[3 * h :] = 0.5  # o (g is a tanh)
+            for layer in range(first.layers):
+                w_ih, w_hh, b_i, b_h = [], [], [], []
+                for k, m in enumerate(members):
+                    rnn = m.encoder
+                    assert isinstance(rnn, torch.nn.RNNBase)
+                    wi = _arr(getattr(rnn, f"weight_ih_l{layer}")).astype(np.float64)  # (G h, in)
+                    if layer == 0:
+                        wi = wi * inv[k]  # the features enter in metres
+                    wh = _arr(getattr(rnn, f"weight_hh_l{layer}")).astype(np.float64)
+                    bi = _arr(getattr(rnn, f"bias_ih_l{layer}")).astype(np.float64)
+                    bh = _arr(getattr(rnn, f"bias_hh_l{layer}")).astype(np.float64)
+                    if first.arch == "gru":
+                        # b_hn sits inside r * (W_hn h + b_hn); the other hidden biases join the input's
+                        bi = bi + np.concatenate([bh[: 2 * h], np.zeros(h)])
+                        bh = np.concatenate([np.zeros(2 * h), bh[2 * h :]])
+                    else:
+                        bi, bh = bi + bh, np.zeros_like(bh)
+                    w_ih.append((wi * half[:, None]).T)
+                    w_hh.append((wh * half[:, None]).T)
+                    b_i.append((bi * half)[None, :])
+                    b_h.append((bh * half)[None, :])
+                self._rnn.append(tuple(np.ascontiguousarray(np.stack(a), dtype=F32)  # type: ignore[arg-type]
+                                       for a in (w_ih, w_hh, b_i, b_h)))
+        else:
+            steps = first.obs_length - 1
+            seqs = [_layers(m.encoder) for m in members]
+            for i, mod in enumerate(seqs[0]):
+                if isinstance(mod, torch.nn.Linear):
+                    scale_in = [np.full(steps * _FEATURES, inv[k]) for k in range(len(members))] if i == 1 else None
+                    self._mlp.append(_stack_linear([s[i] for s in seqs], scale_in))
+        self._social: list[tuple[np.ndarray, np.ndarray]] = []
+        if first.neighbours:
+            socials = [_layers(m.social) for m in members]
+            nb_scale = [np.array([1 / m.neighbour_scale] * 2 + [inv[k]] * 2 + [1.0]) for k, m in enumerate(members)]
+            self._social = [_stack_linear([s[0] for s in socials], nb_scale), _stack_linear([s[2] for s in socials])]
+        # both heads read the same code: their first layers side by side, their second ones block-diagonal
+        p = self.pred_length
+        w1m, b1m = _stack_linear([_layers(m.head)[0] for m in members])
+        w1c, b1c = _stack_linear([_layers(m.cov_head)[0] for m in members])
+        w2m, b2m = _stack_linear([_layers(m.head)[2] for m in members])
+        w2c, b2c = _stack_linear([_layers(m.cov_head)[2] for m in members])
+        self._head1 = (np.ascontiguousarray(np.concatenate([w1m, w1c], axis=2)),
+                       np.ascontiguousarray(np.concatenate([b1m, b1c], axis=2)))
+        w2 = np.zeros((len(members), 2 * h, 5 * p), dtype=F32)
+        w2[:, :h, : 2 * p] = w2m
+        w2[:, h:, 2 * p :] = w2c
+        self._head2 = (w2, np.ascontiguousarray(np.concatenate([b2m, b2c], axis=2)))
+
+    @staticmethod
+    def supports(model: AnyModel) -> bool:
+        """Whether every member is a ``TrajectoryModel`` and they share what stacking needs (arch, hidden,
+        layers, cv_residual, neighbours, obs_length, pred_length)."""
+        raw = list(model.members) if isinstance(model, EnsembleModel) else [model]
+        if not raw or not all(isinstance(m, TrajectoryModel) for m in raw):
+            return False
+        keys = {(m.arch, m.hidden, m.layers, m.cv_residual, m.neighbours, m.obs_length, m.pred_length)
+                for m in raw if isinstance(m, TrajectoryModel)}
+        return len(keys) == 1
+
+    # ------------------------------------------------------------------ forward pass
+    def _encode(self, feats: np.ndarray) -> np.ndarray:
+        """(B, T, 4) features in m -> the history code (M, B, hidden)."""
+        b, steps = feats.shape[:2]
+        m_count, h = self.members, self.hidden
+        if self.arch == "mlp":
+            x: np.ndarray = feats.reshape(1, b, steps * _FEATURES)
+            for w, bias in self._mlp:
+                x = np.maximum(x @ w + bias, 0.0)
+            return x
+        seq: np.ndarray = feats.reshape(1, b * steps, _FEATURES)  # every member reads the same features
+        for w_ih, w_hh, b_i, b_h in self._rnn:
+            gi = (seq @ w_ih + b_i).reshape(m_count, b, steps, -1)
+            state = np.zeros((m_count, b, h), dtype=F32)
+            cell = np.zeros((m_count, b, h), dtype=F32)
+            outs = np.empty((m_count, b, steps, h), dtype=F32)
+            for t in range(steps):
+                g = gi[:, :, t]
+                gh = state @ w_hh
+                if self.arch == "gru":
+                    rz = np.tanh(g[..., : 2 * h] + gh[..., : 2 * h])
+                    rz *= 0.5
+                    rz += 0.5
+                    n = np.tanh(g[..., 2 * h :] + rz[..., :h] * (gh[..., 2 * h :] + b_h[..., 2 * h :]))
+                    state = n + rz[..., h:] * (state - n)  # (1 - z) n + z h
+                else:
+                    a = np.tanh(g + gh)
+                    a[..., : 2 * h] += 1.0
+                    a[..., : 2 * h] *= 0.5
+                    a[..., 3 * h :] += 1.0
+                    a[..., 3 * h :] *= 0.5
+                    cell = a[..., h : 2 * h] * cell + a[..., :h] * a[..., 2 * h : 3 * h]
+                    state = a[..., 3 * h :] * np.tanh(cell)
+                outs[:, :, t] = state
+            seq = outs.reshape(m_count, b * steps, h)
+        return state
+
+    def _pool(self, positions: np.ndarray, neighbours: np.ndarray | None, mask: np.ndarray | None) -> np.ndarray:
+        """Social pooling (``models._pool_neighbours``): (M, B, hidden), zeros without neighbours."""
+        b, h = positions.shape[0], self.hidden
+        if neighbours is None or neighbours.shape[1] == 0:
+            return np.zeros((self.members, b, h), dtype=F32)
+        if neighbours.ndim != 4 or neighbours.shape[0] != b or neighbours.shape[2:] != (2, 2):
+            raise ValueError(f"neighbours must have shape ({b}, K, 2, 2), got {tuple(neighbours.shape)}")
+        k = neighbours.shape[1]
+        cur = neighbours[:, :, 1]
+        rel = cur - positions[:, -1][:, None]
+        rel_disp = (cur - neighbours[:, :, 0]) - (positions[:, -1] - positions[:, -2])[:, None]
+        x = np.empty((b, k, 5), dtype=F32)
+        x[..., :2] = rel
+        x[..., 2:4] = rel_disp
+        x[..., 4] = 1.0 / (1.0 + np.sqrt(rel[..., 0] ** 2 + rel[..., 1] ** 2))
+        (w1, b1), (w2, b2) = self._social
+        e = np.maximum(x.reshape(1, b * k, 5) @ w1 + b1, 0.0)
+        e = np.maximum(e @ w2 + b2, 0.0).reshape(self.members, b, k, h)
+        if mask is not None:
+            if mask.shape != (b, k):
+                raise ValueError(f"mask must have shape ({b}, {k}), got {tuple(mask.shape)}")
+            e *= mask[None, :, :, None]  # embeddings are >= 0 (ReLU): 0 is neutral for the max
+        return e.max(axis=2)
+
+    def predict(
+        self, positions: np.ndarray, neighbours: np.ndarray | None = None, mask: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """As ``EnsembleModel.predict`` (``TrajectoryModel.predict`` for one member), on arrays: positions
+        (B, h, 2) in m, neighbours (B, K, 2, 2) in m with a (B, K) boolean mask -> mixture mean (B, N_p, 2)
+        in m and covariance (B, N_p, 2, 2) in m^2, float32. Non-finite inputs or weights give non-finite rows,
+        silently, as in torch (``NeuralPredictor`` predicts those rows by its fallback)."""
+        with np.errstate(invalid="ignore", over="ignore"):
+            return self._predict(positions, neighbours, mask)
+
+    def _predict(
+        self, positions: np.ndarray, neighbours: np.ndarray | None, mask: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        pos = np.asarray(positions, dtype=F32)
+        if pos.ndim != 3 or pos.shape[1] != self.obs_length or pos.shape[2] != 2:
+            raise ValueError(f"positions must have shape (B, {self.obs_length}, 2), got {tuple(pos.shape)}")
+        nb = None if neighbours is None else np.asarray(neighbours, dtype=F32)
+        mk = None if mask is None else np.asarray(mask, dtype=bool)
+        b, m_count, p = pos.shape[0], self.members, self.pred_length
+        feats = np.concatenate([pos[:, 1:] - pos[:, :-1], pos[:, 1:] - pos[:, -1:]], axis=-1)  # in m
+        code = self._encode(feats)
+        if self.neighbours:
+            code = np.concatenate([code, self._pool(pos, nb, mk)], axis=-1)
+        w1, b1 = self._head1
+        w2, b2 = self._head2
+        out = np.maximum(code @ w1 + b1, 0.0) @ w2 + b2  # (M, B, 5 N_p): mean offsets, then Cholesky entries
+        s = self.scale[:, None, None, None]
+        mean = out[..., : 2 * p].reshape(m_count, b, p, 2) * s  # offsets in m
+        if self.cv_residual:
+            steps = np.arange(1, p + 1, dtype=F32)
+            mean = mean + steps[None, None, :, None] * feats[None, :, -1:, :2]
+        mean = mean + pos[None, :, -1:, :]
+        raw = out[..., 2 * p :].reshape(m_count, b, p, 3)
+        diag = np.logaddexp(F32(0.0), raw[..., :2] + F32(_CHOL_SHIFT)) + F32(_CHOL_EPS)  # softplus, as in forward
+        s2 = (self.scale**2)[:, None, None]
+        d0, d1, off = diag[..., 0], diag[..., 1], raw[..., 2]
+        cxx, cxy, cyy = d0 * d0 * s2, d0 * off * s2, (off * off + d1 * d1) * s2  # L L^T, L = [[d0, 0], [off, d1]]
+        mix = mean.mean(axis=0)  # (B, N_p, 2)
+        dev = mean - mix[None]
+        dx, dy = dev[..., 0], dev[..., 1]
+        cov = np.empty((b, p, 2, 2), dtype=F32)
+        cov[..., 0, 0] = (cxx + dx * dx).mean(axis=0)
+        cov[..., 0, 1] = cov[..., 1, 0] = (cxy + dx * dy).mean(axis=0)
+        cov[..., 1, 1] = (cyy + dy * dy).mean(axis=0)
+        return mix, cov
