@@ -117,6 +117,8 @@ def test_numpy_ensemble_predicts_like_its_members(arch: str, members: int, layer
             assert g.dtype == np.float32 and g.shape == tuple(w.shape)
             np.testing.assert_allclose(g, w.numpy(), rtol=1e-5, atol=1e-5)
     assert NumpyEnsemble.supports(model)
+    empty = fast.predict(x[:0].numpy(), nb[:0].numpy(), mask[:0].numpy())  # no obstacle: empty arrays
+    assert empty[0].shape == (0, 4, 2) and empty[1].shape == (0, 4, 2, 2)
     with pytest.raises(ValueError, match="positions must have shape"):
         fast.predict(x[:, 1:].numpy())
     if neighbours:
@@ -467,12 +469,12 @@ def test_predictor_neighbours_follow_tracks() -> None:
     np.testing.assert_allclose(nb[0, 1, 0], nb[0, 1, 1])  # a one-point track has no displacement
 
 
-@settings(max_examples=40, deadline=None)
-@given(st.integers(0, 10_000), st.integers(1, 5))
-def test_tracks_with_shared_stamps_interpolate_like_np_interp(seed: int, tracks: int) -> None:
-    """``_interp_groups`` (one interpolation per group of tracks with the same stamps) equals np.interp of
-    every track alone, inside, at and beyond the ends of the tracks."""
-    from riskmpc.prediction.neural.predictor import _interp_groups
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 6))
+def test_track_table_interpolates_like_np_interp(seed: int, tracks: int) -> None:
+    """``_TrackTable.at`` (all tracks padded into one array, per-row query times) equals np.interp of every
+    track alone, bit for bit, inside, at and beyond the ends of tracks of any lengths (one stamp included)."""
+    from riskmpc.prediction.neural.predictor import _TrackTable
 
     rng = np.random.default_rng(seed)
     common = np.cumsum(rng.uniform(0.05, 0.5, rng.integers(1, 12)))
@@ -480,15 +482,26 @@ def test_tracks_with_shared_stamps_interpolate_like_np_interp(seed: int, tracks:
     for i in range(tracks):
         times = common if rng.random() < 0.6 else np.cumsum(rng.uniform(0.05, 0.5, rng.integers(1, 12)))
         trs.append(Track(id=i, times=times, positions=rng.normal(0.0, 2.0, (times.size, 2))))
-    query = np.sort(rng.uniform(-0.5, 6.0, 7))
-    seen = []
-    for idx, values in _interp_groups(trs, lambda t: query):
-        for g, i in enumerate(idx):
-            tr = trs[int(i)]
-            ref = np.column_stack([np.interp(query, tr.times, tr.positions[:, d]) for d in (0, 1)])
-            np.testing.assert_allclose(values[g], ref, rtol=1e-12, atol=1e-12)
-            seen.append(int(i))
-    assert sorted(seen) == list(range(tracks))
+    table = _TrackTable(trs)
+    query = np.sort(rng.uniform(-0.5, 6.0, (tracks, 7)), axis=1)
+    rows = rng.permutation(tracks)[: rng.integers(1, tracks + 1)]
+    values = table.at(rows, query[rows])
+    assert values.shape == (rows.size, 7, 2)
+    for g, i in enumerate(rows):
+        tr = trs[int(i)]
+        ref = np.column_stack([np.interp(query[i], tr.times, tr.positions[:, d]) for d in (0, 1)])
+        np.testing.assert_allclose(values[g], ref, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(table.at(np.array([i]), query[i])[0], values[g])  # alone: the same bits
+    np.testing.assert_array_equal(table.last_position, np.stack([tr.positions[-1] for tr in trs]))
+    # one query for all rows: tracks with the same stamps share their weights (``uniform``), same bits
+    shared = table.at(rows, query[0])
+    general = _TrackTable(trs)
+    general.uniform = False
+    np.testing.assert_array_equal(shared, general.at(rows, query[0]))
+    for g, i in enumerate(rows):
+        tr = trs[int(i)]
+        ref = np.column_stack([np.interp(query[0], tr.times, tr.positions[:, d]) for d in (0, 1)])
+        np.testing.assert_allclose(shared[g], ref, rtol=1e-12, atol=1e-12)
 
 
 def test_predictor_matches_training_windows() -> None:

@@ -167,7 +167,7 @@ class NumpyEnsemble:
             return x
         seq: np.ndarray = feats.reshape(1, b * steps, _FEATURES)  # every member reads the same features
         for w_ih, w_hh, b_i, b_h in self._rnn:
-            gi = (seq @ w_ih + b_i).reshape(m_count, b, steps, -1)
+            gi = (seq @ w_ih + b_i).reshape(m_count, b, steps, w_ih.shape[2])
             state = np.zeros((m_count, b, h), dtype=F32)
             cell = np.zeros((m_count, b, h), dtype=F32)
             outs = np.empty((m_count, b, steps, h), dtype=F32)

@@ -28,7 +28,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from riskmpc.prediction.base import Predictor, group_by_stamps
+from riskmpc.prediction.base import Predictor
 from riskmpc.prediction.neural.checkpoint import load_checkpoint
 from riskmpc.prediction.neural.inference import NumpyEnsemble
 from riskmpc.prediction.neural.models import AnyModel, EnsembleModel, ModelFingerprint, TrajectoryModel
@@ -69,31 +69,73 @@ def _check_args(horizon: int, dt: float) -> None:
         raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
 
 
-def _interp(times: FloatArray, positions: FloatArray, query: FloatArray) -> FloatArray:
-    """np.interp of every track of a group at the times ``query`` (Q,), clamped to [times[0], times[-1]]:
-    positions (G, T, 2) observed at ``times`` (T,) -> (G, Q, 2)."""
-    if times.size == 1:
-        return np.broadcast_to(positions[:, :1, :], (positions.shape[0], query.size, 2)).copy()
-    q = np.clip(query, times[0], times[-1])
-    j = np.clip(np.searchsorted(times, q, side="right") - 1, 0, times.size - 2)
-    w = ((q - times[j]) / (times[j + 1] - times[j]))[None, :, None]
-    lo = positions[:, j, :]
-    return lo + w * (positions[:, j + 1, :] - lo)
+class _TrackTable:
+    """The tracks' stamps and positions padded into arrays (J, T) and (J, T, 2) (T = the longest track), for
+    linear interpolation of any rows at per-row query times in one vectorised computation (``at``).
 
+    The interpolation is np.interp per track and coordinate, clamped to the track's first and last stamp,
+    computed as np.interp's formula lo + w (hi - lo) with w = (q - t_j) / (t_{j+1} - t_j): the same numbers
+    for a track whichever other tracks it is computed with."""
 
-def _interp_groups(
-    tracks: Sequence[Track], query: Callable[[FloatArray], FloatArray] | FloatArray
-) -> list[tuple[np.ndarray, FloatArray]]:
-    """Linear interpolation of the tracks at the times ``query`` (or ``query(times)`` of the group's stamps),
-    one computation per group of tracks with the same time stamps (one sensor observes them all at once):
-    [(indices into tracks, (G, Q, 2))]."""
-    out = []
-    for idx in group_by_stamps([tr.times for tr in tracks]):
-        times = tracks[idx[0]].times
-        pos = np.stack([tracks[i].positions for i in idx])
-        q = query(times) if callable(query) else query
-        out.append((np.array(idx, dtype=int), _interp(times, pos, np.asarray(q, dtype=float))))
-    return out
+    def __init__(self, tracks: Sequence[Track]) -> None:
+        lengths = np.array([len(tr) for tr in tracks], dtype=np.int64)
+        self.lengths = lengths
+        longest = int(lengths.max()) if lengths.size else 1
+        if lengths.size and np.all(lengths == longest):
+            self.times = np.stack([tr.times for tr in tracks])
+            self.positions = np.stack([tr.positions for tr in tracks])
+        else:
+            self.times = np.full((lengths.size, longest), np.inf)
+            self.positions = np.zeros((lengths.size, longest, 2))
+            for i, tr in enumerate(tracks):
+                self.times[i, : lengths[i]] = tr.times
+                self.positions[i, : lengths[i]] = tr.positions
+        rows = np.arange(lengths.size)
+        #: every track has the same stamps (one sensor that saw them all from the start): ``at`` then computes
+        #: the interpolation weights once for all rows that share their query times
+        self.uniform = bool(lengths.size) and bool(np.all(self.times == self.times[0]))
+        self.first = self.times[:, 0]
+        self.last = self.times[rows, lengths - 1]
+        self.last_position = self.positions[rows, lengths - 1]
+
+    def at(self, rows: np.ndarray, query: FloatArray) -> FloatArray:
+        """Positions (R, Q, 2) of the tracks ``rows`` (R,) at the times ``query`` (R, Q) or (Q,), clamped to
+        each track's span."""
+        q = np.broadcast_to(np.asarray(query, dtype=float), (rows.size, np.shape(query)[-1]))
+        if self.uniform and rows.size and np.all(q == q[:1]):  # the same weights for every row: one row's
+            n0 = int(self.lengths[0])
+            j, w = self._weights(self.times[0], n0, q[0])
+            pos = self.positions[rows]
+            lo = pos[:, j]
+            return lo + w[None, :, None] * (pos[:, j + 1 if n0 > 1 else j] - lo)
+        n = self.lengths[rows]
+        times = self.times[rows]
+        q = np.clip(q, self.first[rows][:, None], self.last[rows][:, None])
+        # np.searchsorted(times, q, side="right") - 1 per row (the padding, +inf, is never <= q)
+        j = np.count_nonzero(times[:, None, :] <= q[:, :, None], axis=-1) - 1
+        j = np.clip(j, 0, np.maximum(n - 2, 0)[:, None])
+        r = np.arange(rows.size)[:, None]
+        single = n == 1
+        if np.any(single):  # one stamp: the position is constant (j + 1 is padding)
+            j1 = np.minimum(j + 1, (n - 1)[:, None])
+        else:
+            j1 = j + 1
+        t0, t1 = times[r, j], times[r, j1]
+        span = np.where(single[:, None], 1.0, t1 - t0)
+        w = np.where(single[:, None], 0.0, (q - t0) / span)[..., None]
+        pos = self.positions[rows]
+        lo = pos[r, j]
+        return lo + w * (pos[r, j1] - lo)
+
+    @staticmethod
+    def _weights(times: FloatArray, n: int, query: FloatArray) -> tuple[np.ndarray, FloatArray]:
+        """Lower stamp indices and weights (Q,) of np.interp on one track of n >= 1 stamps ``times[:n]``
+        (a single stamp: j = 0, weight 0)."""
+        q = np.clip(query, times[0], times[n - 1])
+        if n == 1:
+            return np.zeros(q.size, dtype=np.int64), np.zeros(q.size)
+        j = np.clip(np.searchsorted(times[:n], q, side="right") - 1, 0, n - 2)
+        return j, (q - times[j]) / (times[j + 1] - times[j])
 
 
 class NeuralPredictor:
@@ -158,49 +200,52 @@ class NeuralPredictor:
     # ------------------------------------------------------------------ prediction
     def histories(self, tracks: Sequence[Track]) -> tuple[FloatArray, np.ndarray]:
         """Histories (J, h, 2) resampled to the model's dt and ending at each track's last stamp, and a
-        boolean mask (J,) of the tracks long enough to fill one (other rows are NaN). Tracks with the same
-        time stamps are interpolated together (``_interp_groups``)."""
+        boolean mask (J,) of the tracks long enough to fill one (other rows are NaN)."""
+        return self._histories(_TrackTable(tracks), np.arange(len(tracks)))
+
+    def _histories(self, table: _TrackTable, rows: np.ndarray) -> tuple[FloatArray, np.ndarray]:
         h, dtm = self.obs_length, self.model_dt
         span = (h - 1) * dtm
-        out = np.full((len(tracks), h, 2), np.nan)
-        ok = np.array([tr.times[-1] - tr.times[0] >= span - _SPAN_TOL * max(1.0, span) for tr in tracks], dtype=bool)
-        offsets = dtm * np.arange(-(h - 1), 1)
-        rows = np.flatnonzero(ok)
-        for group, values in _interp_groups([tracks[int(j)] for j in rows], lambda t: t[-1] + offsets):
-            out[rows[group]] = values
+        out = np.full((rows.size, h, 2), np.nan)
+        ok = table.last[rows] - table.first[rows] >= span - _SPAN_TOL * max(1.0, span)
+        full = np.flatnonzero(ok)
+        if full.size:
+            offsets = dtm * np.arange(-(h - 1), 1)
+            out[full] = table.at(rows[full], table.last[rows[full]][:, None] + offsets[None, :])
         return out, ok
 
     def neighbour_inputs(self, tracks: Sequence[Track], rows: np.ndarray) -> tuple[FloatArray, np.ndarray]:
         """Neighbours (len(rows), K, 2, 2) = positions [t - dt_m, t] of the K nearest other tracks at each
         row's last stamp t, and their (len(rows), K) mask (see the module docstring)."""
+        return self._neighbours(_TrackTable(tracks), np.asarray(rows, dtype=np.int64))
+
+    def _neighbours(self, table: _TrackTable, rows: np.ndarray) -> tuple[FloatArray, np.ndarray]:
         from riskmpc.data.ethucy import nearest_neighbours
 
         k = self.model.neighbours
         out = np.zeros((rows.size, k, 2, 2))
         mask = np.zeros((rows.size, k), dtype=bool)
-        if k == 0 or rows.size == 0 or len(tracks) < 2:
+        if k == 0 or rows.size == 0 or table.lengths.size < 2:
             return out, mask
         dtm = self.model_dt
-        firsts = np.array([t.times[0] for t in tracks])
-        lasts = np.array([t.times[-1] for t in tracks])
-        t_rows = lasts[rows]
-        uniq, inverse = np.unique(np.round(t_rows, 9), return_inverse=True)
+        firsts, lasts = table.first, table.last
+        t_rows = np.round(lasts[rows], 9)
+        if np.all(t_rows == t_rows[0]):  # one sensor: every row's last stamp is the same
+            uniq, inverse = t_rows[:1], np.zeros(rows.size, dtype=np.int64)
+        else:
+            uniq, inverse = np.unique(t_rows, return_inverse=True)
         for u, t in enumerate(uniq):
             sel = np.flatnonzero(inverse == u)
             avail = np.flatnonzero((firsts <= t + dtm) & (lasts >= t - dtm))
-            cur = np.empty((avail.size, 2))
-            prev = np.empty((avail.size, 2))
             # positions at t and t - dt_m; the earlier one is the later one for a track starting after t - dt_m
+            both = table.at(avail, np.array([t, t - dtm]))
+            cur = both[:, 0]
             late = firsts[avail] - _SPAN_TOL > t - dtm
-            at = np.array([t, t - dtm])
-            both = _interp_groups([tracks[int(i)] for i in avail], at)
-            for group, values in both:
-                cur[group] = values[:, 0]
-                prev[group] = np.where(late[group, None], values[:, 0], values[:, 1])
-            pos_in_avail = {int(i): a for a, i in enumerate(avail)}
-            exclude = np.array([pos_in_avail.get(int(rows[r]), -1) for r in sel])
-            centres = np.array([tracks[int(rows[r])].positions[-1] for r in sel])
-            out[sel], mask[sel] = nearest_neighbours(centres, cur, prev, k, exclude)
+            prev = np.where(late[:, None], cur, both[:, 1])
+            slot = np.searchsorted(avail, rows[sel])  # avail is sorted: a row's index among the candidates
+            slot_c = np.minimum(slot, avail.size - 1)
+            exclude = np.where(avail[slot_c] == rows[sel], slot_c, -1)
+            out[sel], mask[sel] = nearest_neighbours(table.last_position[rows[sel]], cur, prev, k, exclude)
         return out, mask
 
     def _network(
@@ -247,17 +292,28 @@ class NeuralPredictor:
         """Mean offsets and covariances at the times tau (B, H) after each last stamp (step 3 above)."""
         b, n = offsets.shape[:2]
         dtm = self.model_dt
-        mean_ext = np.concatenate([np.zeros((b, 1, 2)), offsets], axis=1)  # (B, N+1, 2), grid k dt_m
-        cov_ext = np.concatenate([np.broadcast_to(np.eye(2) * self.min_std**2, (b, 1, 2, 2)), cov], axis=1)
+        mean_ext = np.empty((b, n + 1, 2))  # grid k dt_m, k = 0 .. N_p
+        mean_ext[:, 0] = 0.0
+        mean_ext[:, 1:] = offsets
+        cov_ext = np.empty((b, n + 1, 2, 2))
+        cov_ext[:, 0] = np.eye(2) * self.min_std**2
+        cov_ext[:, 1:] = cov
         tau = np.maximum(tau, 0.0)
         t_end = n * dtm
         inside = tau <= t_end + 1e-12
-        x = np.clip(tau / dtm, 0.0, float(n))
-        k = np.minimum(np.floor(x).astype(int), n - 1)
-        w = (x - k)[..., None]
-        rows = np.arange(b)[:, None]
-        m_in = (1.0 - w) * mean_ext[rows, k] + w * mean_ext[rows, k + 1]
-        c_in = (1.0 - w[..., None]) * cov_ext[rows, k] + w[..., None] * cov_ext[rows, k + 1]
+        if b and np.all(tau == tau[:1]):  # every row asks for the same times: one row of weights
+            x = np.clip(tau[0] / dtm, 0.0, float(n))
+            k = np.minimum(np.floor(x).astype(int), n - 1)
+            w = (x - k)[None, :, None]
+            m_in = (1.0 - w) * mean_ext[:, k] + w * mean_ext[:, k + 1]
+            c_in = (1.0 - w[..., None]) * cov_ext[:, k] + w[..., None] * cov_ext[:, k + 1]
+        else:
+            x = np.clip(tau / dtm, 0.0, float(n))
+            k = np.minimum(np.floor(x).astype(int), n - 1)
+            w = (x - k)[..., None]
+            rows = np.arange(b)[:, None]
+            m_in = (1.0 - w) * mean_ext[rows, k] + w * mean_ext[rows, k + 1]
+            c_in = (1.0 - w[..., None]) * cov_ext[rows, k] + w[..., None] * cov_ext[rows, k + 1]
         if np.all(inside):
             return m_in, c_in
         vel = (mean_ext[:, n] - mean_ext[:, n - 1]) / dtm  # (B, 2), m/s
@@ -301,10 +357,11 @@ class NeuralPredictor:
         mean = np.zeros((j, horizon, 2))
         cov = np.zeros((j, horizon, 2, 2))
         sources = [self.source] * j
-        hist, ok = self.histories(chosen)
+        table = _TrackTable(tracks)
+        hist, ok = self._histories(table, targets)
         use = np.flatnonzero(ok)
         if use.size:
-            nb, nb_mask = self.neighbour_inputs(tracks, targets[use])
+            nb, nb_mask = self._neighbours(table, targets[use])
             offsets, covs = self._network(hist[use], nb, nb_mask)
             finite = np.all(np.isfinite(offsets), axis=(1, 2)) & np.all(np.isfinite(covs), axis=(1, 2, 3))
             # positive definiteness of every step (the Cholesky form guarantees it up to round-off)
@@ -313,11 +370,11 @@ class NeuralPredictor:
             ok[use[~finite]] = False
             good = use[finite]
             if good.size:
-                t_last = np.array([chosen[g].times[-1] for g in good])
+                t_last = table.last[targets[good]]
                 start = np.zeros_like(t_last) if now is None else float(now) - t_last
                 tau = start[:, None] + dt * np.arange(1, horizon + 1)[None, :]
                 m, c = self._map_times(offsets[finite], covs[finite], tau)
-                last = np.array([chosen[g].positions[-1] for g in good])
+                last = table.last_position[targets[good]]
                 mean[good] = last[:, None, :] + m
                 cov[good] = c
         fb = np.flatnonzero(~ok)
