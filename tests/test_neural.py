@@ -469,6 +469,30 @@ def test_predictor_neighbours_follow_tracks() -> None:
     np.testing.assert_allclose(nb[0, 1, 0], nb[0, 1, 1])  # a one-point track has no displacement
 
 
+def test_neighbours_from_histories_equal_the_interpolated_ones() -> None:
+    """Tracks seen together from the start (one sensor): the neighbours read from the histories' last two
+    points are those interpolated from the tracks, and the prediction is that of the tracks one by one."""
+    from riskmpc.prediction.neural.predictor import _TrackTable
+
+    pred = _predictor()
+    rng = np.random.default_rng(3)
+    t = 0.13 * np.arange(25)
+    tracks = [Track(id=i, times=t, positions=np.cumsum(rng.normal(0.0, 0.2, (t.size, 2)), axis=0) + 3 * i)
+              for i in range(6)]
+    table = _TrackTable(tracks)
+    assert table.uniform
+    rows = np.arange(len(tracks))
+    hist, ok = pred._histories(table, rows)
+    assert np.all(ok)
+    fast = pred._neighbours(table, rows, hist)
+    general = pred.neighbour_inputs(tracks, rows)
+    np.testing.assert_allclose(fast[0], general[0], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(fast[1], general[1])
+    together = pred.predict(tracks, 5, 0.13)
+    alone = pred.predict_rows(tracks, [2], 5, 0.13)  # the general path (rows given)
+    np.testing.assert_allclose(together.mean[2], alone.mean[0], rtol=0, atol=1e-6)  # float32 batches of 6 and 1
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.integers(0, 10_000), st.integers(1, 6))
 def test_track_table_interpolates_like_np_interp(seed: int, tracks: int) -> None:

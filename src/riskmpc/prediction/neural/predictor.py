@@ -219,7 +219,9 @@ class NeuralPredictor:
         row's last stamp t, and their (len(rows), K) mask (see the module docstring)."""
         return self._neighbours(_TrackTable(tracks), np.asarray(rows, dtype=np.int64))
 
-    def _neighbours(self, table: _TrackTable, rows: np.ndarray) -> tuple[FloatArray, np.ndarray]:
+    def _neighbours(self, table: _TrackTable, rows: np.ndarray, hist: FloatArray | None = None
+                    ) -> tuple[FloatArray, np.ndarray]:
+        """``neighbour_inputs`` for ``rows`` of ``table``; ``hist``: the rows' histories, if known."""
         from riskmpc.data.ethucy import nearest_neighbours
 
         k = self.model.neighbours
@@ -229,6 +231,13 @@ class NeuralPredictor:
             return out, mask
         dtm = self.model_dt
         firsts, lasts = table.first, table.last
+        if hist is not None and table.uniform and rows.size == lasts.size:
+            # every track is a row with a history ending at the same stamp t: the candidates' positions at t
+            # and t - dt_m are the histories' last two points
+            late = firsts - _SPAN_TOL > lasts - dtm
+            cur = hist[:, -1]
+            prev = np.where(late[:, None], cur, hist[:, -2])
+            return nearest_neighbours(table.last_position, cur, prev, k, np.arange(rows.size))
         t_rows = np.round(lasts[rows], 9)
         if np.all(t_rows == t_rows[0]):  # one sensor: every row's last stamp is the same
             uniq, inverse = t_rows[:1], np.zeros(rows.size, dtype=np.int64)
@@ -361,7 +370,7 @@ class NeuralPredictor:
         hist, ok = self._histories(table, targets)
         use = np.flatnonzero(ok)
         if use.size:
-            nb, nb_mask = self._neighbours(table, targets[use])
+            nb, nb_mask = self._neighbours(table, targets[use], hist[use] if rows is None else None)
             offsets, covs = self._network(hist[use], nb, nb_mask)
             finite = np.all(np.isfinite(offsets), axis=(1, 2)) & np.all(np.isfinite(covs), axis=(1, 2, 3))
             # positive definiteness of every step (the Cholesky form guarantees it up to round-off)
