@@ -265,9 +265,9 @@ class NeuralPredictor:
         rel = hist - origin
         nb_rel = neighbours - origin[:, :, None, :]
         net = self._inference_model()
-        if isinstance(net, NumpyEnsemble):
+        if isinstance(net, NumpyEnsemble):  # its covariances are symmetric by construction
             mean_f, cov_f = net.predict(rel, nb_rel, mask)
-            mean_np, cov_np = mean_f.astype(float), cov_f.astype(float)
+            return mean_f.astype(float), cov_f.astype(float) * self.scales[None, :, None, None]
         else:
             threads = torch.get_num_threads()
             torch.set_num_threads(1)  # a tiny forward pass: one thread avoids spinning against the solver
@@ -301,6 +301,11 @@ class NeuralPredictor:
         """Mean offsets and covariances at the times tau (B, H) after each last stamp (step 3 above)."""
         b, n = offsets.shape[:2]
         dtm = self.model_dt
+        h = tau.shape[1]
+        if b and h <= n and np.all(tau == tau[:1]):
+            grid = dtm * np.arange(1, h + 1)
+            if np.all(np.abs(tau[0] - grid) <= 1e-9 * dtm):  # the model's own grid: its outputs, exactly
+                return offsets[:, :h], cov[:, :h]
         mean_ext = np.empty((b, n + 1, 2))  # grid k dt_m, k = 0 .. N_p
         mean_ext[:, 0] = 0.0
         mean_ext[:, 1:] = offsets
