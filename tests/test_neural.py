@@ -128,6 +128,48 @@ def test_numpy_ensemble_predicts_like_its_members(arch: str, members: int, layer
             fast.predict(x.numpy(), nb.numpy(), mask[:, :, None].numpy())
 
 
+def test_numpy_ensemble_masked_neighbours_and_large_batches() -> None:
+    """A masked-out neighbour never reaches the output (NaN padding included, as torch's masked_fill), and a
+    batch above ``rows_single_thread`` runs under a one-thread BLAS limit with the same numbers."""
+    import threadpoolctl
+
+    from riskmpc.prediction.neural import inference
+
+    torch.manual_seed(8)
+    model = EnsembleModel([TrajectoryModel("gru", 5, 3, hidden=16, neighbours=4).eval() for _ in range(2)])
+    fast = NumpyEnsemble(model)
+    gen = np.random.default_rng(8)
+    x = np.cumsum(gen.normal(0.0, 0.3, (40, 5, 2)), axis=1).astype(np.float32)
+    nb = (x[:, -1][:, None, None, :] + gen.normal(0.0, 2.0, (40, 4, 2, 2))).astype(np.float32)
+    mask = gen.random((40, 4)) > 0.5
+    padded = nb.copy()
+    padded[~mask] = np.nan
+    ref = fast.predict(x, nb, mask)
+    got = fast.predict(x, padded, mask)
+    assert np.all(np.isfinite(got[0])) and np.all(np.isfinite(got[1]))
+    np.testing.assert_array_equal(got[0], ref[0])
+    want = model.predict(torch.as_tensor(x), torch.as_tensor(padded), torch.as_tensor(mask))
+    np.testing.assert_allclose(got[0], want[0].numpy(), rtol=1e-5, atol=1e-5)
+    # 16 units, 4 neighbours: the social layer (4 rows x 16 x 16 per obstacle) limits a call to 255 obstacles
+    assert fast.rows_single_thread == (2**18 - 1) // (4 * 16 * 16)
+    fast.rows_single_thread = 10
+    seen: list[list[int]] = []
+    inner = fast._predict
+
+    def spy(*args: object) -> tuple[np.ndarray, np.ndarray]:
+        seen.append([lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"])
+        return inner(*args)  # type: ignore[arg-type]
+
+    fast._predict = spy  # type: ignore[method-assign]
+    before = [lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"]
+    big = fast.predict(x, nb, mask)
+    small = fast.predict(x[:10], nb[:10], mask[:10])
+    after = [lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"]
+    assert seen[0] == [1] * len(before) and seen[1] == before and after == before  # limited, then restored
+    np.testing.assert_allclose(big[0][:10], small[0], rtol=1e-6, atol=1e-6)
+    assert inference._BLAS is not None
+
+
 def test_members_of_other_widths_are_not_stacked_and_the_predictor_still_works() -> None:
     torch.manual_seed(6)
     ens = EnsembleModel([TrajectoryModel("gru", 4, 3, hidden=8), TrajectoryModel("gru", 4, 3, hidden=6)])
@@ -453,6 +495,20 @@ def test_predictor_time_mapping() -> None:
     # now later than the last stamp shifts along the prediction
     shifted = pred.predict(tr, 3, 0.4, now=float(tr[0].times[-1]) + 0.4)
     np.testing.assert_allclose(shifted.mean, native.mean[:, 1:4], atol=1e-9)
+    # a little off the model's grid: interpolated between its outputs, not the outputs themselves
+    off = pred.predict(tr, 3, 0.4, now=float(tr[0].times[-1]) + 0.04)
+    np.testing.assert_allclose(off.mean, 0.9 * native.mean[:, :3] + 0.1 * native.mean[:, 1:4], atol=1e-9)
+    # rows that ask for different times each get their own (the shared-times shortcut must not apply)
+    gen = np.random.default_rng(2)
+    offsets = gen.normal(0.0, 1.0, (3, 4, 2))
+    covs = np.tile(np.eye(2), (3, 4, 1, 1)) * gen.uniform(0.1, 1.0, (3, 4, 1, 1))
+    tau = np.array([[0.4, 0.8], [0.2, 0.6], [0.4, 0.8]])
+    both = pred._map_times(offsets, covs, tau)
+    for i in range(3):
+        one = pred._map_times(offsets[i : i + 1], covs[i : i + 1], tau[i : i + 1])
+        np.testing.assert_array_equal(both[0][i], one[0][0])
+        np.testing.assert_array_equal(both[1][i], one[1][0])
+    np.testing.assert_allclose(both[0][1], 0.5 * offsets[1, :2] + 0.5 * np.vstack([np.zeros(2), offsets[1, :1]]))
     with pytest.raises(ValueError, match="horizon must be a positive integer"):
         pred.predict(tr, 0, 0.4)
     with pytest.raises(ValueError, match="dt must be a positive finite number"):
@@ -467,6 +523,9 @@ def test_predictor_neighbours_follow_tracks() -> None:
     np.testing.assert_allclose(nb[0, 0, 1], tracks[1].last_position)
     np.testing.assert_allclose(nb[0, 0, 0], tracks[1].last_position - [0.4, 0.0])
     np.testing.assert_allclose(nb[0, 1, 0], nb[0, 1, 1])  # a one-point track has no displacement
+    for bad in ([0.7], [4], [-1], [[0]]):
+        with pytest.raises(ValueError, match="rows must"):
+            pred.neighbour_inputs(tracks, np.array(bad))
 
 
 def test_neighbours_from_histories_equal_the_interpolated_ones() -> None:

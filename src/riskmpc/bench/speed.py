@@ -55,28 +55,18 @@ PROFILES = ("paper", "benchmark")
 
 
 def limit_threads(threads: int) -> dict[str, Any]:
-    """Run NumPy's OpenBLAS and torch (if imported) on ``threads`` threads; returns what was set.
+    """Run the BLAS libraries loaded in this process (NumPy's OpenBLAS, through threadpoolctl) and torch (if
+    imported) on ``threads`` threads, for the rest of the process; returns what was set.
 
     A planning step multiplies small matrices: multi-threaded BLAS gains nothing there, and when other
     processes share the cores its threads wait for each other (we measured one 57 x 600 x 57 product at
     24 ms with 2 threads under load, 0.1 ms with one). A robot integrator would set OPENBLAS_NUM_THREADS=1;
     the benchmark does it for itself (and for the do-mpc reference, in the same process)."""
-    import ctypes
-    import glob
+    from threadpoolctl import threadpool_limits
 
     done: dict[str, Any] = {"blas": None, "torch": None}
-    libs = glob.glob(os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs", "*openblas*"))
-    for lib in libs:
-        try:
-            handle = ctypes.CDLL(lib)
-        except OSError:
-            continue
-        for sym in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads"):
-            fn = getattr(handle, sym, None)
-            if fn is not None:
-                fn(ctypes.c_int(threads))
-                done["blas"] = threads
-                break
+    if threadpool_limits(limits=threads, user_api="blas").get_original_num_threads().get("blas") is not None:
+        done["blas"] = threads
     import sys
 
     if "torch" in sys.modules:

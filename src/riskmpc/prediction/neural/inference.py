@@ -13,9 +13,18 @@ Exact rewritings used (each is an identity in real arithmetic, and scaling by 0.
 point): the logistic gates sigma(x) = (1 + tanh(x / 2)) / 2, with the 1/2 folded into the gate weights; the
 members' input scales (features / displacement_scale, neighbour features / their scales) folded into the
 first weights; softplus(x) = logaddexp(0, x).
+
+BLAS threads: OpenBLAS multiplies an (m, k) by a (k, n) matrix on one thread while m n k < 2^18 and spreads
+larger products over all cores, which for these sizes only adds waiting (with other processes on the cores a
+60-obstacle prediction took 15-40 ms instead of 1.6 ms). Batches large enough to cross that threshold in any
+layer (``rows_single_thread``: 10 obstacles for the shipped planner model) run under a one-thread BLAS limit
+(threadpoolctl; a process-wide setting while the call lasts, restored afterwards).
 """
 
 from __future__ import annotations
+
+import contextlib
+from typing import Any
 
 import numpy as np
 import torch
@@ -32,6 +41,18 @@ from riskmpc.prediction.neural.models import (
 __all__ = ["NumpyEnsemble"]
 
 F32 = np.float32
+_GEMM_ONE_THREAD = 1 << 18  # OpenBLAS: m n k below this (4 x 65536) runs on the calling thread
+_BLAS: Any = None  # threadpoolctl's controller of the loaded BLAS libraries, made on first use
+
+
+def _blas_one_thread() -> contextlib.AbstractContextManager[Any]:
+    """A context in which the BLAS libraries loaded in this process (NumPy's) use one thread."""
+    global _BLAS
+    if _BLAS is None:
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS = ThreadpoolController().select(user_api="blas")
+    return _BLAS.limit(limits=1)
 
 
 def _members(model: AnyModel) -> list[TrajectoryModel]:
@@ -143,6 +164,18 @@ class NumpyEnsemble:
         w2[:, :h, : 2 * p] = w2m
         w2[:, h:, 2 * p :] = w2c
         self._head2 = (w2, np.ascontiguousarray(np.concatenate([b2m, b2c], axis=2)))
+        # the largest m n k per batch row of any product above: batches up to rows_single_thread rows stay
+        # under OpenBLAS' threading threshold without a limit
+        steps = self.obs_length - 1
+        per_row = [2 * h * 5 * p, (2 * h if self.neighbours else h) * 2 * h]
+        if first.arch == "mlp":
+            per_row += [steps * _FEATURES * h, h * h]
+        else:
+            g = 3 if first.arch == "gru" else 4
+            per_row += [steps * _FEATURES * g * h, h * g * h, steps * h * g * h if first.layers > 1 else 0]
+        if self.neighbours:
+            per_row += [self.neighbours * 5 * h, self.neighbours * h * h]
+        self.rows_single_thread = max(1, (_GEMM_ONE_THREAD - 1) // max(per_row))
 
     @staticmethod
     def supports(model: AnyModel) -> bool:
@@ -213,7 +246,7 @@ class NumpyEnsemble:
         if mask is not None:
             if mask.shape != (b, k):
                 raise ValueError(f"mask must have shape ({b}, {k}), got {tuple(mask.shape)}")
-            e *= mask[None, :, :, None]  # embeddings are >= 0 (ReLU): 0 is neutral for the max
+            np.copyto(e, 0.0, where=~mask[None, :, :, None])  # embeddings are >= 0 (ReLU): 0 is neutral for max
         return e.max(axis=2)
 
     def predict(
@@ -224,6 +257,9 @@ class NumpyEnsemble:
         in m and covariance (B, N_p, 2, 2) in m^2, float32. Non-finite inputs or weights give non-finite rows,
         silently, as in torch (``NeuralPredictor`` predicts those rows by its fallback)."""
         with np.errstate(invalid="ignore", over="ignore"):
+            if np.ndim(positions) and np.shape(positions)[0] > self.rows_single_thread:
+                with _blas_one_thread():
+                    return self._predict(positions, neighbours, mask)
             return self._predict(positions, neighbours, mask)
 
     def _predict(

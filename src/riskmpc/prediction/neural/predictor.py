@@ -69,6 +69,17 @@ def _check_args(horizon: int, dt: float) -> None:
         raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
 
 
+def _check_rows(rows: Any, count: int) -> np.ndarray:
+    """``rows`` as a 1-D int64 array of indices into ``count`` tracks (ValueError naming them otherwise)."""
+    arr = np.asarray(rows)
+    if arr.ndim > 1 or (arr.size and not np.issubdtype(arr.dtype, np.integer)):
+        raise ValueError(f"rows must be a sequence of integer track indices, got {rows!r}")
+    out = arr.astype(np.int64).reshape(-1)
+    if out.size and (out.min() < 0 or out.max() >= count):
+        raise ValueError(f"rows must index the {count} tracks, got {out.tolist()}")
+    return out
+
+
 class _TrackTable:
     """The tracks' stamps and positions padded into arrays (J, T) and (J, T, 2) (T = the longest track), for
     linear interpolation of any rows at per-row query times in one vectorised computation (``at``).
@@ -217,7 +228,8 @@ class NeuralPredictor:
     def neighbour_inputs(self, tracks: Sequence[Track], rows: np.ndarray) -> tuple[FloatArray, np.ndarray]:
         """Neighbours (len(rows), K, 2, 2) = positions [t - dt_m, t] of the K nearest other tracks at each
         row's last stamp t, and their (len(rows), K) mask (see the module docstring)."""
-        return self._neighbours(_TrackTable(tracks), np.asarray(rows, dtype=np.int64))
+        tracks = list(tracks)
+        return self._neighbours(_TrackTable(tracks), _check_rows(rows, len(tracks)))
 
     def _neighbours(self, table: _TrackTable, rows: np.ndarray, hist: FloatArray | None = None
                     ) -> tuple[FloatArray, np.ndarray]:
@@ -358,12 +370,7 @@ class NeuralPredictor:
         tracks = list(tracks)
         if now is not None and not math.isfinite(float(now)):
             raise ValueError(f"now must be a finite time in s, got {now!r}")
-        if rows is None:
-            targets = np.arange(len(tracks))
-        else:
-            targets = np.asarray(rows, dtype=np.int64).reshape(-1)
-            if targets.size and (targets.min() < 0 or targets.max() >= len(tracks)):
-                raise ValueError(f"rows must index the {len(tracks)} tracks, got {targets.tolist()}")
+        targets = np.arange(len(tracks)) if rows is None else _check_rows(rows, len(tracks))
         j = targets.size
         if j == 0:
             return Prediction.empty(horizon, float(dt))
