@@ -199,11 +199,12 @@ class NumpyEnsemble:
                 x = np.maximum(x @ w + bias, 0.0)
             return x
         seq: np.ndarray = feats.reshape(1, b * steps, _FEATURES)  # every member reads the same features
-        for w_ih, w_hh, b_i, b_h in self._rnn:
+        for layer, (w_ih, w_hh, b_i, b_h) in enumerate(self._rnn):
+            last = layer == len(self._rnn) - 1  # its outputs are only the final state
             gi = (seq @ w_ih + b_i).reshape(m_count, b, steps, w_ih.shape[2])
             state = np.zeros((m_count, b, h), dtype=F32)
             cell = np.zeros((m_count, b, h), dtype=F32)
-            outs = np.empty((m_count, b, steps, h), dtype=F32)
+            outs = np.empty((m_count, b, 0 if last else steps, h), dtype=F32)
             for t in range(steps):
                 g = gi[:, :, t]
                 gh = state @ w_hh
@@ -221,8 +222,9 @@ class NumpyEnsemble:
                     a[..., 3 * h :] *= 0.5
                     cell = a[..., h : 2 * h] * cell + a[..., :h] * a[..., 2 * h : 3 * h]
                     state = a[..., 3 * h :] * np.tanh(cell)
-                outs[:, :, t] = state
-            seq = outs.reshape(m_count, b * steps, h)
+                if not last:
+                    outs[:, :, t] = state
+            seq = outs.reshape(m_count, -1, h)
         return state
 
     def _pool(self, positions: np.ndarray, neighbours: np.ndarray | None, mask: np.ndarray | None) -> np.ndarray:
