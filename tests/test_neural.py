@@ -476,6 +476,14 @@ def test_predictor_non_finite_output_falls_back() -> None:
     out = pred.predict([_track(0, 30), _track(1, 25)], 4, 0.4)
     assert out.sources == (FALLBACK_SOURCE, FALLBACK_SOURCE)
     assert np.all(np.isfinite(out.mean))
+    # absurd input (a neighbour 1e25 m away): the network overflows float32, the rows fall back, no warning
+    torch.manual_seed(0)
+    social = NeuralPredictor(EnsembleModel([TrajectoryModel("gru", 4, 5, hidden=8, neighbours=2).eval()
+                                            for _ in range(2)]), {"dt": 0.4})
+    t = 0.4 * np.arange(6)
+    far = [Track(id=0, times=t, positions=np.c_[t, t]), Track(id=1, times=t, positions=np.c_[t, -t] * 1e25)]
+    out = social.predict(far, 4, 0.4)
+    assert FALLBACK_SOURCE in out.sources and np.all(np.isfinite(out.cov))
 
 
 def test_predictor_time_mapping() -> None:

@@ -385,8 +385,10 @@ class NeuralPredictor:
             nb, nb_mask = self._neighbours(table, targets[use], hist[use] if rows is None else None)
             offsets, covs = self._network(hist[use], nb, nb_mask)
             finite = np.all(np.isfinite(offsets), axis=(1, 2)) & np.all(np.isfinite(covs), axis=(1, 2, 3))
-            # positive definiteness of every step (the Cholesky form guarantees it up to round-off)
-            det = covs[..., 0, 0] * covs[..., 1, 1] - covs[..., 0, 1] * covs[..., 1, 0]
+            # positive definiteness of every step (the Cholesky form guarantees it up to round-off); a row whose
+            # determinant overflows (absurd inputs) fails the check and is predicted by the fallback
+            with np.errstate(over="ignore", invalid="ignore"):
+                det = covs[..., 0, 0] * covs[..., 1, 1] - covs[..., 0, 1] * covs[..., 1, 0]
             finite &= np.all((covs[..., 0, 0] > 0) & (det > 0), axis=1)
             ok[use[~finite]] = False
             good = use[finite]
