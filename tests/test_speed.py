@@ -292,6 +292,36 @@ def test_bench_speed_json_structure(tmp_path, capsys):
             assert c[key]["p50"] <= c[key]["p90"] <= c[key]["p99"] <= c[key]["max"]
         assert c["do_mpc_ratio"] > 0 and c["do_mpc_solve_ratio"] > 0
         assert sum(c["status"].values()) == 3
+    (growth,) = printed["summary"]["growth"]
+    assert growth["obstacles"] == [1, 3] and growth["obstacle_ratio"] == 3
+    assert growth["total_ratio"] == pytest.approx(cases[1]["total_ms"]["p50"] / cases[0]["total_ms"]["p50"])
+
+
+def test_bench_speed_summary_from_the_cases():
+    from riskmpc.bench.speed import format_table, summarize
+
+    def case(solver, predictor, n, total, predict):  # type: ignore[no-untyped-def]
+        p = {"p50": total, "p90": total, "p99": total, "max": total}
+        q = {"p50": predict, "p90": predict, "p99": predict, "max": predict}
+        return {"obstacles": n, "solver": solver, "predictor": predictor, "total_ms": p, "predict_ms": q,
+                "map_ms": q, "solve_ms": q, "report_ms": q, "do_mpc_ms": None, "do_mpc_ratio": None,
+                "do_mpc_solve_ratio": None, "iterations_p50": 1.0, "status": {"solved": 1}}
+
+    cases = [case("fatrop", "cv", 1, 2.0, 0.2), case("fatrop", "cv", 10, 3.8, 0.3), case("fatrop", "cv", 50, 11.8, 0.5),
+             case("fatrop", "neural", 10, 5.0, 1.1), case("ipopt", "cv", 1, 1.0, 0.1), case("ipopt", "cv", 2, 3.0, 0.1)]
+    summary = summarize({"cases": cases})
+    growth = {(g["solver"], g["predictor"]): g for g in summary["growth"]}
+    assert set(growth) == {("fatrop", "cv"), ("ipopt", "cv")}  # one count of neural: no growth
+    fc = growth[("fatrop", "cv")]
+    assert fc["total_ratio"] == pytest.approx(5.9) and fc["obstacle_ratio"] == 50 and fc["at_most_linear"]
+    assert fc["ms_per_obstacle"] == pytest.approx(0.2)  # the totals lie on 1.8 + 0.2 n
+    ic = growth[("ipopt", "cv")]
+    assert ic["total_ratio"] == pytest.approx(3.0) and not ic["at_most_linear"]
+    (cost,) = summary["predictor_cost"]
+    assert cost["obstacles"] == 10 and cost["predict_ms"] == pytest.approx(0.8)
+    assert cost["total_ms"] == pytest.approx(1.2)
+    text = format_table({"cases": cases})
+    assert "faster than linear" in text and "neural over cv, fatrop, 10 obstacles: prediction +0.80 ms" in text
 
 
 def test_do_mpc_solves_the_planners_problems_in_either_schedule(monkeypatch):

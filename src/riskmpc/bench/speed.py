@@ -26,7 +26,9 @@ alternating in one process, the planning step's total p50 was 4.68 ms interleave
 ``make_step``) and ``do_mpc_solve_ratio`` = p50(do_mpc_ms) / p50(solve_ms) (the solve alone, which is all
 ``make_step`` does). The first planning call of a case
 (building, and possibly compiling, the solver) is excluded from the percentiles and reported as
-``build_ms``. Speed is measured here only; no unit test asserts on it.
+``build_ms``. The table ends with what the cases say together (``summarize``: growth of the total with the
+obstacle count, the cost of a predictor over constant velocity, in the JSON as ``summary``). Speed is measured
+here only; no unit test asserts on it.
 """
 
 from __future__ import annotations
@@ -48,7 +50,9 @@ from tqdm import tqdm
 from riskmpc.config import ScenarioConfig, load_config, merge_tables
 from riskmpc.metrics import percentiles
 
-__all__ = ["add_bench_speed_parser", "bench_speed", "format_table", "plot_speed", "run_case", "speed_scenario"]
+__all__ = [
+    "add_bench_speed_parser", "bench_speed", "format_table", "plot_speed", "run_case", "speed_scenario", "summarize",
+]
 
 PARTS = ("total_ms", "predict_ms", "map_ms", "solve_ms")
 PROFILES = ("paper", "benchmark")
@@ -281,7 +285,56 @@ def bench_speed(
                 cases.append(run_case(sc, do_mpc=do_mpc, progress=progress, interleave=interleave))
     meta["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     meta["wall_time_s"] = time.perf_counter() - t0
-    return {"cases": cases, "meta": meta}
+    result = {"cases": cases, "meta": meta}
+    result["summary"] = summarize(result)
+    return result
+
+
+def summarize(result: dict[str, Any]) -> dict[str, Any]:
+    """What the cases say together, from their p50s (ms):
+
+    * ``growth``, per solver and predictor with two or more obstacle counts: the total at the largest count
+      over the total at the smallest (``total_ratio``) against the ratio of the counts (``obstacle_ratio``);
+      ``at_most_linear`` when the total grows no faster than the count, and the least-squares slope of the
+      total against the count (``ms_per_obstacle``);
+    * ``predictor_cost``, per solver and obstacle count measured with the constant-velocity predictor and
+      another one: that predictor's prediction time minus constant velocity's (``predict_ms``) and the same
+      for the whole step (``total_ms``; it also holds the solve of a different trajectory);
+    * ``do_mpc_ratio``, per case that ran the reference: do-mpc's ``make_step`` over the whole step."""
+    cases = result["cases"]
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for c in cases:
+        groups.setdefault((c["solver"], c["predictor"]), []).append(c)
+    growth = []
+    for (solver, predictor), group in groups.items():
+        group = sorted(group, key=lambda c: c["obstacles"])
+        lo, hi = group[0], group[-1]
+        if len(group) < 2 or lo["obstacles"] < 1 or not lo["total_ms"]["p50"]:
+            continue
+        n = np.array([c["obstacles"] for c in group], dtype=float)
+        t = np.array([c["total_ms"]["p50"] for c in group], dtype=float)
+        total_ratio = hi["total_ms"]["p50"] / lo["total_ms"]["p50"]
+        obstacle_ratio = hi["obstacles"] / lo["obstacles"]
+        growth.append({
+            "solver": solver, "predictor": predictor, "obstacles": [lo["obstacles"], hi["obstacles"]],
+            "total_ratio": total_ratio, "obstacle_ratio": obstacle_ratio,
+            "at_most_linear": bool(total_ratio <= obstacle_ratio),
+            "ms_per_obstacle": float(np.polyfit(n, t, 1)[0]),
+        })
+    base = {(c["solver"], c["obstacles"]): c for c in cases if c["predictor"] == "cv"}
+    cost = []
+    for c in cases:
+        ref = base.get((c["solver"], c["obstacles"]))
+        if c["predictor"] == "cv" or ref is None:
+            continue
+        cost.append({
+            "solver": c["solver"], "predictor": c["predictor"], "obstacles": c["obstacles"],
+            "predict_ms": c["predict_ms"]["p50"] - ref["predict_ms"]["p50"],
+            "total_ms": c["total_ms"]["p50"] - ref["total_ms"]["p50"],
+        })
+    ratio = [{"solver": c["solver"], "predictor": c["predictor"], "obstacles": c["obstacles"],
+              "ratio": c["do_mpc_ratio"]} for c in cases if c.get("do_mpc_ratio")]
+    return {"growth": growth, "predictor_cost": cost, "do_mpc_ratio": ratio}
 
 
 def format_table(result: dict[str, Any]) -> str:
@@ -304,6 +357,19 @@ def format_table(result: dict[str, Any]) -> str:
             f"{cell(c['predict_ms'])} | {cell(c['map_ms'])} | {cell(c['solve_ms'])} | {cell(c.get('report_ms'))} | "
             f"{cell(c.get('do_mpc_ms'))} | "
             f"{ratio}      {c['iterations_p50']:5.1f} {status}"
+        )
+    summary = result.get("summary") or summarize(result)
+    for g in summary["growth"]:
+        lines.append(
+            f"growth {g['solver']}/{g['predictor']}: {g['obstacles'][0]} -> {g['obstacles'][1]} obstacles "
+            f"(x{g['obstacle_ratio']:.0f}), total p50 x{g['total_ratio']:.2f} "
+            f"({'at most linear' if g['at_most_linear'] else 'faster than linear'}), "
+            f"{g['ms_per_obstacle']:.3f} ms per obstacle"
+        )
+    for k in summary["predictor_cost"]:
+        lines.append(
+            f"{k['predictor']} over cv, {k['solver']}, {k['obstacles']} obstacles: prediction "
+            f"{k['predict_ms']:+.2f} ms p50, whole step {k['total_ms']:+.2f} ms p50"
         )
     meta = result.get("meta", {})
     if meta.get("load_average_start") is not None:
