@@ -169,6 +169,34 @@ def test_numpy_ensemble_masked_neighbours_and_large_batches() -> None:
     np.testing.assert_allclose(big[0][:10], small[0], rtol=1e-6, atol=1e-6)
     assert inference._BLAS is not None
 
+    def threads() -> list[int]:
+        return [lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"]
+
+    # overlapping limits (two threads predicting): the last one out restores the thread counts
+    first, second = inference._blas_one_thread(), inference._blas_one_thread()
+    first.__enter__()
+    second.__enter__()
+    first.__exit__(None, None, None)
+    assert threads() == [1] * len(before)
+    second.__exit__(None, None, None)
+    assert threads() == before and inference._limit_depth == 0
+    import threading
+
+    fast._predict = inner  # type: ignore[method-assign]
+    outs: list[np.ndarray] = []
+
+    def work() -> None:
+        for _ in range(20):
+            outs.append(fast.predict(x, nb, mask)[0])
+
+    workers = [threading.Thread(target=work) for _ in range(2)]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join()
+    assert len(outs) == 40 and all(np.array_equal(o, big[0]) for o in outs)
+    assert threads() == before and inference._limit_depth == 0
+
 
 def test_members_of_other_widths_are_not_stacked_and_the_predictor_still_works() -> None:
     torch.manual_seed(6)

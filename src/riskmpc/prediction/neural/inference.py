@@ -18,12 +18,14 @@ BLAS threads: OpenBLAS multiplies an (m, k) by a (k, n) matrix on one thread whi
 larger products over all cores, which for these sizes only adds waiting (with other processes on the cores a
 60-obstacle prediction took 15-40 ms instead of 1.6 ms). Batches large enough to cross that threshold in any
 layer (``rows_single_thread``: 10 obstacles for the shipped planner model) run under a one-thread BLAS limit
-(threadpoolctl; a process-wide setting while the call lasts, restored afterwards).
+(threadpoolctl; a process-wide setting while any such call lasts, restored when the last one ends).
 """
 
 from __future__ import annotations
 
 import contextlib
+import threading
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -43,16 +45,33 @@ __all__ = ["NumpyEnsemble"]
 F32 = np.float32
 _GEMM_ONE_THREAD = 1 << 18  # OpenBLAS: m n k below this (4 x 65536) runs on the calling thread
 _BLAS: Any = None  # threadpoolctl's controller of the loaded BLAS libraries, made on first use
+_LIMIT_LOCK = threading.Lock()
+_limit_depth = 0  # calls inside the one-thread limit, over all threads
+_limiter: Any = None
 
 
-def _blas_one_thread() -> contextlib.AbstractContextManager[Any]:
-    """A context in which the BLAS libraries loaded in this process (NumPy's) use one thread."""
-    global _BLAS
-    if _BLAS is None:
-        from threadpoolctl import ThreadpoolController
+@contextlib.contextmanager
+def _blas_one_thread() -> Iterator[None]:
+    """A context in which the BLAS libraries loaded in this process (NumPy's) use one thread. The limit is
+    process-wide: the first of overlapping contexts (from several threads) sets it and the last one restores
+    the original thread counts."""
+    global _BLAS, _limit_depth, _limiter
+    with _LIMIT_LOCK:
+        if _BLAS is None:
+            from threadpoolctl import ThreadpoolController
 
-        _BLAS = ThreadpoolController().select(user_api="blas")
-    return _BLAS.limit(limits=1)
+            _BLAS = ThreadpoolController().select(user_api="blas")
+        if _limit_depth == 0:
+            _limiter = _BLAS.limit(limits=1)
+        _limit_depth += 1
+    try:
+        yield
+    finally:
+        with _LIMIT_LOCK:
+            _limit_depth -= 1
+            if _limit_depth == 0:
+                _limiter.restore_original_limits()
+                _limiter = None
 
 
 def _members(model: AnyModel) -> list[TrajectoryModel]:
