@@ -149,11 +149,11 @@ def map_gaussian_nodes(
     dy2 = (ys[:, None] - my[None, :]) ** 2  # (ny, M)
 
     def factor(d2: FloatArray, sigma: float) -> FloatArray:
-        # exp(-a) for a < 40, else 0 (in place: three passes over the (n, M) array)
+        # exp(-a) for a < 40, else 0 (in place: a few passes over the (n, M) array)
         a = d2 * (-1.0 / (2.0 * sigma**2))
         np.maximum(a, -40.0, out=a)
         np.exp(a, out=a)
-        a[a <= _EXP_M40] = 0.0
+        np.multiply(a, a > _EXP_M40, out=a)  # zero where <= exp(-40): a multiply, half the time of a masked store
         return a
 
     if r.beta:
