@@ -369,6 +369,15 @@ class _Ocp:
         self.us = np.zeros((n, self.nu))
         self.p = np.zeros((n + 1, self.np_stage))
         self.x0 = np.zeros(self.nx)
+        # the buffers are written in place only: their addresses, taken once (a ctypes pointer costs ~3 us, and
+        # a step passes ~100 of them)
+        dbl = ctypes.POINTER(ctypes.c_double)
+        self._p_ptr = [self.p[k].ctypes.data_as(dbl) for k in range(n + 1)]
+        self._x0_ptr = self.x0.ctypes.data
+        self._xs_ptr = [self.xs[k].ctypes.data for k in range(n + 1)]
+        self._us_ptr = [self.us[k].ctypes.data for k in range(n)]
+        self._lam_ptr = [a.ctypes.data for a in self.lam]
+        self._pi_ptr = [a.ctypes.data for a in self.pi]
         # acados weights stage k's cost by its time step (an integral of the cost rate); the NLP sums them
         cost_set = lib_.ocp_nlp_cost_model_set
         cost_set.argtypes = [vp, vp, vp, ctypes.c_int, ctypes.c_char_p, vp]
@@ -463,15 +472,12 @@ class _Ocp:
         return h.hexdigest()[:24]
 
     # ------------------------------------------------------------------ numbers
-    def _ptr(self, a: np.ndarray) -> Any:
-        return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
-
     def set_params(self, p: FloatArray, x0: FloatArray) -> None:
         """The per-stage parameters (``stage_parameters``) into the solver."""
         self.p[:] = stage_parameters(p, self.lay, x0)
         cap = self.solver.capsule
         for k in range(self.lay.n + 1):
-            self._params(cap, k, self._ptr(self.p[k]), self.np_stage)
+            self._params(cap, k, self._p_ptr[k], self.np_stage)
 
     def set_iterate(self, xs: FloatArray, us: FloatArray) -> None:
         """The iterate (x (N+1, nx), u (N, nu)) into the solver; x_0 is also fixed by its bounds."""
@@ -480,12 +486,12 @@ class _Ocp:
         self.xs[:] = xs
         self.us[:] = us
         cfg_, dims, out, inn = s.nlp_config, s.nlp_dims, s.nlp_out, s.nlp_in
-        self._cons_set(cfg_, dims, inn, 0, b"lbx", self._ptr(self.x0))
-        self._cons_set(cfg_, dims, inn, 0, b"ubx", self._ptr(self.x0))
+        self._cons_set(cfg_, dims, inn, 0, b"lbx", self._x0_ptr)
+        self._cons_set(cfg_, dims, inn, 0, b"ubx", self._x0_ptr)
         for k in range(self.lay.n + 1):
-            self._out_set(cfg_, dims, out, k, b"x", self._ptr(self.xs[k]))
+            self._out_set(cfg_, dims, out, k, b"x", self._xs_ptr[k])
             if k < self.lay.n:
-                self._out_set(cfg_, dims, out, k, b"u", self._ptr(self.us[k]))
+                self._out_set(cfg_, dims, out, k, b"u", self._us_ptr[k])
 
     def shift_multipliers(self, warm: bool, shift: bool = True) -> None:
         """Shift the multipliers of the last solve by one stage, as the primal warm start is shifted (stages
@@ -498,9 +504,9 @@ class _Ocp:
             return
         if warm:
             for k in range(n + 1):
-                self._out_get(cfg_, dims, out, k, b"lam", self._ptr(self.lam[k]))
+                self._out_get(cfg_, dims, out, k, b"lam", self._lam_ptr[k])
             for k in range(n):
-                self._out_get(cfg_, dims, out, k, b"pi", self._ptr(self.pi[k]))
+                self._out_get(cfg_, dims, out, k, b"pi", self._pi_ptr[k])
             for k in range(n - 1):
                 if self.lam[k].shape == self.lam[k + 1].shape:
                     self.lam[k][:] = self.lam[k + 1]
@@ -509,9 +515,9 @@ class _Ocp:
             for a in self.lam + self.pi:
                 a.fill(0.0)
         for k in range(n + 1):
-            self._out_set(cfg_, dims, out, k, b"lam", self._ptr(self.lam[k]))
+            self._out_set(cfg_, dims, out, k, b"lam", self._lam_ptr[k])
         for k in range(n):
-            self._out_set(cfg_, dims, out, k, b"pi", self._ptr(self.pi[k]))
+            self._out_set(cfg_, dims, out, k, b"pi", self._pi_ptr[k])
 
     def solve(self) -> int:
         """One acados solve. acados 0.2 printf()s every QP failure; the solver's status reports it, so the
@@ -536,7 +542,7 @@ class _Ocp:
         s = self.solver
         cfg_, dims, out = s.nlp_config, s.nlp_dims, s.nlp_out
         for k in range(self.lay.n):
-            self._out_get(cfg_, dims, out, k, b"u", self._ptr(self.us[k]))
+            self._out_get(cfg_, dims, out, k, b"u", self._us_ptr[k])
         return self.us.copy()
 
     def iterations(self) -> int:
