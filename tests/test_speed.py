@@ -292,6 +292,11 @@ def test_bench_speed_json_structure(tmp_path, capsys):
             assert c[key]["p50"] <= c[key]["p90"] <= c[key]["p99"] <= c[key]["max"]
         assert c["do_mpc_ratio"] > 0 and c["do_mpc_solve_ratio"] > 0
         assert sum(c["status"].values()) == 3
+        assert c["gc"]["frozen"] and set(c["gc"]["collections"]) == {"0", "1", "2"}
+    import gc
+
+    assert gc.get_freeze_count() == 0  # frozen for the timed steps only
+    assert printed["meta"]["gc_frozen_after_build"] is True
     (growth,) = printed["summary"]["growth"]
     assert growth["obstacles"] == [1, 3] and growth["obstacle_ratio"] == 3
     assert growth["total_ratio"] == pytest.approx(cases[1]["total_ms"]["p50"] / cases[0]["total_ms"]["p50"])

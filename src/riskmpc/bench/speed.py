@@ -146,11 +146,16 @@ def speed_scenario(
 
 
 def run_case(
-    scenario: ScenarioConfig, *, do_mpc: bool = True, progress: bool = False, interleave: bool = False
+    scenario: ScenarioConfig, *, do_mpc: bool = True, progress: bool = False, interleave: bool = False,
+    freeze_gc: bool = True,
 ) -> dict[str, Any]:
     """Run one closed-loop episode of ``scenario`` and return the timing record of the case (see the
     module docstring). The do-mpc reference solves the planner's problem of every step: after the episode
-    (default) or, with ``interleave``, right after the planner at each step."""
+    (default) or, with ``interleave``, right after the planner at each step. ``freeze_gc``: after the build,
+    move every object of the process out of the garbage collector's reach (``gc.freeze``, undone at the end),
+    as a robot process would; the collections during the timed steps are counted either way (``gc``)."""
+    import gc
+
     from riskmpc.planning.planner import Planner
     from riskmpc.world.simulator import World
 
@@ -176,6 +181,21 @@ def run_case(
         ref.reset()
     planner.reset()
     obs, _ = world.reset(seed=cfg.seed)
+    frozen = False
+    if freeze_gc:
+        gc.collect()
+        gc.freeze()
+        frozen = True
+    pauses: list[tuple[int, float]] = []
+    started = [0.0]
+
+    def on_gc(phase: str, info: dict[str, Any]) -> None:
+        if phase == "start":
+            started[0] = time.perf_counter()
+        else:
+            pauses.append((int(info["generation"]), (time.perf_counter() - started[0]) * 1e3))
+
+    gc.callbacks.append(on_gc)
     times: dict[str, list[float]] = {k: [] for k in PARTS}
     ref_ms: list[float] = []
     problems: list[Any] = []  # ProblemData of every step, for the do-mpc reference
@@ -185,28 +205,33 @@ def run_case(
     collisions = 0
     min_clearance = math.inf
     bar = tqdm(total=cfg.steps, desc=cfg.name, disable=not progress, leave=False, unit="step")
-    for _ in range(cfg.steps):
-        result = planner.plan(obs)
-        d = result.diagnostics
-        for k in PARTS:
-            times[k].append(float(d[k]))
-        t0 = time.perf_counter()
-        dict(result.cost_terms)
-        d.get("risk")
-        report_ms.append((time.perf_counter() - t0) * 1e3)
-        iterations.append(float(d.get("iterations", 0)))
-        statuses[result.status.value] += 1
-        if ref is not None:
-            assert planner.last_problem is not None
-            if interleave:
-                ref_ms.append(ref.step(planner.last_problem)[1])
-            else:
-                problems.append(planner.last_problem)
-        obs, _, _, _, info = world.step(result.control)
-        collisions += int(bool(info["collision"]))
-        min_clearance = min(min_clearance, float(info["clearance"]))
-        bar.update(1)
-    bar.close()
+    try:
+        for _ in range(cfg.steps):
+            result = planner.plan(obs)
+            d = result.diagnostics
+            for k in PARTS:
+                times[k].append(float(d[k]))
+            t0 = time.perf_counter()
+            dict(result.cost_terms)
+            d.get("risk")
+            report_ms.append((time.perf_counter() - t0) * 1e3)
+            iterations.append(float(d.get("iterations", 0)))
+            statuses[result.status.value] += 1
+            if ref is not None:
+                assert planner.last_problem is not None
+                if interleave:
+                    ref_ms.append(ref.step(planner.last_problem)[1])
+                else:
+                    problems.append(planner.last_problem)
+            obs, _, _, _, info = world.step(result.control)
+            collisions += int(bool(info["collision"]))
+            min_clearance = min(min_clearance, float(info["clearance"]))
+            bar.update(1)
+    finally:
+        bar.close()
+        gc.callbacks.remove(on_gc)
+        if frozen:
+            gc.unfreeze()
     if ref is not None and problems:
         for data in tqdm(problems, desc=f"{cfg.name} do-mpc", disable=not progress, leave=False, unit="step"):
             ref_ms.append(ref.step(data)[1])
@@ -235,6 +260,11 @@ def run_case(
     if codegen_error:
         case["codegen_error"] = codegen_error
     case["status"] = dict(statuses)
+    case["gc"] = {
+        "frozen": frozen,
+        "collections": {str(g): sum(1 for gen, _ in pauses if gen == g) for g in (0, 1, 2)},
+        "max_pause_ms": max((ms for _, ms in pauses), default=0.0),
+    }
     case["collision_steps"] = collisions
     case["min_clearance"] = min_clearance
     case["final_goal_distance"] = world.goal_distance()
@@ -256,9 +286,11 @@ def bench_speed(
     profile: str = "paper",
     max_solve_ms: float | None = None,
     interleave: bool = False,
+    freeze_gc: bool = True,
 ) -> dict[str, Any]:
-    """Every (solver, predictor, obstacle count) case; returns ``{"cases": [...], "meta": {...}}``.
-    ``threads``: BLAS/torch threads for the run (``limit_threads``; None leaves them as they are)."""
+    """Every (solver, predictor, obstacle count) case; returns ``{"cases": [...], "meta": {...}, "summary": ...}``.
+    ``threads``: BLAS/torch threads for the run (``limit_threads``; None leaves them as they are);
+    ``freeze_gc``: see ``run_case``."""
     if not obstacles:
         raise ValueError("obstacles must list at least one obstacle count")
     if "neural" in predictors:
@@ -274,6 +306,7 @@ def bench_speed(
         "codegen": codegen,
         "profile": profile,
         "threads": limited,
+        "gc_frozen_after_build": freeze_gc,
     }
     t0 = time.perf_counter()
     cases = []
@@ -282,7 +315,8 @@ def bench_speed(
             for n in obstacles:
                 sc = speed_scenario(n, steps=steps, seed=seed, solver=solver, predictor=predictor, model=model,
                                     codegen=codegen, profile=profile, max_solve_ms=max_solve_ms)
-                cases.append(run_case(sc, do_mpc=do_mpc, progress=progress, interleave=interleave))
+                cases.append(run_case(sc, do_mpc=do_mpc, progress=progress, interleave=interleave,
+                                      freeze_gc=freeze_gc))
     meta["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     meta["wall_time_s"] = time.perf_counter() - t0
     result = {"cases": cases, "meta": meta}
@@ -300,7 +334,9 @@ def summarize(result: dict[str, Any]) -> dict[str, Any]:
     * ``predictor_cost``, per solver and obstacle count measured with the constant-velocity predictor and
       another one: that predictor's prediction time minus constant velocity's (``predict_ms``) and the same
       for the whole step (``total_ms``; it also holds the solve of a different trajectory);
-    * ``do_mpc_ratio``, per case that ran the reference: do-mpc's ``make_step`` over the whole step."""
+    * ``do_mpc_ratio``, per case that ran the reference: do-mpc's ``make_step`` over the whole step;
+    * ``gc``, the cases whose timed steps saw garbage collections: their counts per generation and the longest
+      pause (a full collection of a process that has not frozen its startup objects takes 50-160 ms)."""
     cases = result["cases"]
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for c in cases:
@@ -334,7 +370,9 @@ def summarize(result: dict[str, Any]) -> dict[str, Any]:
         })
     ratio = [{"solver": c["solver"], "predictor": c["predictor"], "obstacles": c["obstacles"],
               "ratio": c["do_mpc_ratio"]} for c in cases if c.get("do_mpc_ratio")]
-    return {"growth": growth, "predictor_cost": cost, "do_mpc_ratio": ratio}
+    collected = [{"solver": c["solver"], "predictor": c["predictor"], "obstacles": c["obstacles"], **c["gc"]}
+                 for c in cases if c.get("gc") and any(c["gc"]["collections"].values())]
+    return {"growth": growth, "predictor_cost": cost, "do_mpc_ratio": ratio, "gc": collected}
 
 
 def format_table(result: dict[str, Any]) -> str:
@@ -371,6 +409,10 @@ def format_table(result: dict[str, Any]) -> str:
             f"{k['predictor']} over cv, {k['solver']}, {k['obstacles']} obstacles: prediction "
             f"{k['predict_ms']:+.2f} ms p50, whole step {k['total_ms']:+.2f} ms p50"
         )
+    if summary.get("gc"):
+        lines.append("garbage collections in the timed steps (generation 0/1/2, longest pause): " + "; ".join(
+            f"{g['solver']}/{g['predictor']}/{g['obstacles']}: {g['collections']['0']}/{g['collections']['1']}/"
+            f"{g['collections']['2']}, {g['max_pause_ms']:.1f} ms" for g in summary["gc"]))
     meta = result.get("meta", {})
     if meta.get("load_average_start") is not None:
         la0, la1 = meta["load_average_start"][0], meta["load_average_end"][0]
@@ -443,7 +485,7 @@ def _cmd_bench_speed(args: argparse.Namespace) -> int:
         do_mpc=not args.no_do_mpc, model=args.model, codegen=not args.no_codegen,
         threads=args.threads if args.threads > 0 else None,
         progress=not (args.quiet or args.json), profile=args.profile, max_solve_ms=args.max_solve_ms,
-        interleave=args.interleave_do_mpc,
+        interleave=args.interleave_do_mpc, freeze_gc=not args.no_gc_freeze,
     )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -487,6 +529,10 @@ def add_bench_speed_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--interleave-do-mpc", action="store_true",
                    help="run do-mpc right after the planner at every step (default: after the episode, on the "
                         "recorded problems; interleaving slows both by evicting each other from the caches)")
+    p.add_argument("--no-gc-freeze", action="store_true",
+                   help="leave the garbage collector as it is (default: after the build every object of the process "
+                        "is frozen out of its reach, as a robot process would, so that a full collection cannot "
+                        "stall a step by 50-160 ms)")
     p.add_argument("--threads", type=int, default=1,
                    help="BLAS/torch threads during the run (default 1; 0 leaves the libraries' defaults)")
     p.add_argument("--no-codegen", action="store_true",
