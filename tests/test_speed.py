@@ -327,6 +327,13 @@ def test_bench_speed_summary_from_the_cases():
     assert cost["total_ms"] == pytest.approx(1.2)
     text = format_table({"cases": cases})
     assert "faster than linear" in text and "neural over cv, fatrop, 10 obstacles: prediction +0.80 ms" in text
+    assert "garbage" not in text  # no case counted collections
+    for c in cases:
+        c["gc"] = {"frozen": True, "collections": {"0": 1, "1": 0, "2": 0}, "max_pause_ms": 0.2}
+    assert "generation 0 only, longest pause 0.20 ms" in format_table({"cases": cases})
+    cases[1]["gc"] = {"frozen": False, "collections": {"0": 40, "1": 4, "2": 1}, "max_pause_ms": 61.0}
+    text = format_table({"cases": cases})
+    assert "fatrop/cv/10: 40/4/1, 61.0 ms" in text and "fatrop/cv/1:" not in text
 
 
 def test_do_mpc_solves_the_planners_problems_in_either_schedule(monkeypatch):

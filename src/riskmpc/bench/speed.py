@@ -410,9 +410,15 @@ def format_table(result: dict[str, Any]) -> str:
             f"{k['predict_ms']:+.2f} ms p50, whole step {k['total_ms']:+.2f} ms p50"
         )
     if summary.get("gc"):
-        lines.append("garbage collections in the timed steps (generation 0/1/2, longest pause): " + "; ".join(
-            f"{g['solver']}/{g['predictor']}/{g['obstacles']}: {g['collections']['0']}/{g['collections']['1']}/"
-            f"{g['collections']['2']}, {g['max_pause_ms']:.1f} ms" for g in summary["gc"]))
+        notable = [g for g in summary["gc"]
+                   if g["collections"]["1"] or g["collections"]["2"] or g["max_pause_ms"] >= 1.0]
+        if notable:
+            lines.append("garbage collections in the timed steps (generation 0/1/2, longest pause): " + "; ".join(
+                f"{g['solver']}/{g['predictor']}/{g['obstacles']}: {g['collections']['0']}/{g['collections']['1']}/"
+                f"{g['collections']['2']}, {g['max_pause_ms']:.1f} ms" for g in notable))
+        else:
+            worst = max(g["max_pause_ms"] for g in summary["gc"])
+            lines.append(f"garbage collections in the timed steps: generation 0 only, longest pause {worst:.2f} ms")
     meta = result.get("meta", {})
     if meta.get("load_average_start") is not None:
         la0, la1 = meta["load_average_start"][0], meta["load_average_end"][0]
