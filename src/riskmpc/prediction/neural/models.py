@@ -299,13 +299,10 @@ def _version(t: Tensor) -> int:
         return -1
 
 
-_PLAIN_ARGS = ("arch", "obs_length", "pred_length", "hidden", "layers", "cv_residual", "neighbours", "neighbour_scale")
-
-
 class ModelFingerprint:
     """What a copy of ``model``'s weights depends on: the model object, every submodule, parameter and buffer
     object in its place, each tensor's in-place version counter (advanced by ``load_state_dict``, optimiser
-    steps and any in-place edit) and each member's other constructor arguments (``neighbour_scale``, sizes).
+    steps and any in-place edit) and each member's constructor arguments (``config()``: the scales).
     ``matches(model)`` is True while none of these changed; it costs microseconds."""
 
     def __init__(self, model: AnyModel) -> None:
@@ -320,9 +317,7 @@ class ModelFingerprint:
 
     @staticmethod
     def _member_configs(model: AnyModel) -> list[Any]:
-        # the plain constructor arguments (displacement_scale is a buffer: its slot and version cover it)
-        return [tuple(getattr(m, k) for k in _PLAIN_ARGS) if isinstance(m, TrajectoryModel) else None
-                for m in _members(model)]
+        return [m.config() if isinstance(m, TrajectoryModel) else None for m in _members(model)]
 
     def matches(self, model: AnyModel) -> bool:
         return (
