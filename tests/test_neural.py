@@ -161,41 +161,44 @@ def test_numpy_ensemble_masked_neighbours_and_large_batches() -> None:
         return inner(*args)  # type: ignore[arg-type]
 
     fast._predict = spy  # type: ignore[method-assign]
-    before = [lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"]
-    big = fast.predict(x, nb, mask)
-    small = fast.predict(x[:10], nb[:10], mask[:10])
-    after = [lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"]
-    assert seen[0] == [1] * len(before) and seen[1] == before and after == before  # limited, then restored
-    np.testing.assert_allclose(big[0][:10], small[0], rtol=1e-6, atol=1e-6)
-    assert inference._BLAS is not None
+    # two BLAS threads to begin with (whatever the machine or an earlier test set), so that the limit shows
+    with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):
+        before = [lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"]
+        assert before and all(n == 2 for n in before)
+        big = fast.predict(x, nb, mask)
+        small = fast.predict(x[:10], nb[:10], mask[:10])
+        after = [lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"]
+        assert seen[0] == [1] * len(before) and seen[1] == before and after == before  # limited, then restored
+        np.testing.assert_allclose(big[0][:10], small[0], rtol=1e-6, atol=1e-6)
+        assert inference._BLAS is not None
 
-    def threads() -> list[int]:
-        return [lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"]
+        def threads() -> list[int]:
+            return [lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"]
 
-    # overlapping limits (two threads predicting): the last one out restores the thread counts
-    first, second = inference._blas_one_thread(), inference._blas_one_thread()
-    first.__enter__()
-    second.__enter__()
-    first.__exit__(None, None, None)
-    assert threads() == [1] * len(before)
-    second.__exit__(None, None, None)
-    assert threads() == before and inference._limit_depth == 0
-    import threading
+        # overlapping limits (two threads predicting): the last one out restores the thread counts
+        first, second = inference._blas_one_thread(), inference._blas_one_thread()
+        first.__enter__()
+        second.__enter__()
+        first.__exit__(None, None, None)
+        assert threads() == [1] * len(before)
+        second.__exit__(None, None, None)
+        assert threads() == before and inference._limit_depth == 0
+        import threading
 
-    fast._predict = inner  # type: ignore[method-assign]
-    outs: list[np.ndarray] = []
+        fast._predict = inner  # type: ignore[method-assign]
+        outs: list[np.ndarray] = []
 
-    def work() -> None:
-        for _ in range(20):
-            outs.append(fast.predict(x, nb, mask)[0])
+        def work() -> None:
+            for _ in range(20):
+                outs.append(fast.predict(x, nb, mask)[0])
 
-    workers = [threading.Thread(target=work) for _ in range(2)]
-    for w in workers:
-        w.start()
-    for w in workers:
-        w.join()
-    assert len(outs) == 40 and all(np.array_equal(o, big[0]) for o in outs)
-    assert threads() == before and inference._limit_depth == 0
+        workers = [threading.Thread(target=work) for _ in range(2)]
+        for w in workers:
+            w.start()
+        for w in workers:
+            w.join()
+        assert len(outs) == 40 and all(np.array_equal(o, big[0]) for o in outs)
+        assert threads() == before and inference._limit_depth == 0
 
 
 def test_members_of_other_widths_are_not_stacked_and_the_predictor_still_works() -> None:
@@ -242,6 +245,8 @@ def test_predictor_follows_weights_changed_after_construction() -> None:
     check("new Parameter")
     members[1].displacement_scale = torch.tensor(2.5)
     check("new buffer")
+    members[1].displacement_scale.data.fill_(1.7)  # behind the version counter: only its value tells
+    check("scale edited through .data")
     members[1].neighbour_scale = 5.0
     check("scale attribute")
     pred.model.members[0] = TrajectoryModel("gru", 5, 4, hidden=8, neighbours=2).eval()

@@ -297,6 +297,22 @@ def test_bench_speed_json_structure(tmp_path, capsys):
 
     assert gc.get_freeze_count() == 0  # frozen for the timed steps only
     assert printed["meta"]["gc_frozen_after_build"] is True
+    from riskmpc.bench.speed import run_case, speed_scenario
+
+    seen: list[int] = []
+    gc.callbacks.append(lambda phase, info: seen.append(gc.get_freeze_count()) if phase == "start" else None)
+    try:
+        gc.collect()  # the hook works
+        case = run_case(speed_scenario(1, steps=3, solver="sampling"), do_mpc=False)
+        assert case["gc"]["frozen"] and gc.get_freeze_count() == 0
+        gc.freeze()  # a process that froze itself stays frozen
+        frozen = gc.get_freeze_count()
+        case = run_case(speed_scenario(1, steps=3, solver="sampling"), do_mpc=False)
+        assert case["gc"]["frozen"] and gc.get_freeze_count() > frozen // 2  # (freed objects leave it)
+    finally:
+        gc.unfreeze()
+        gc.callbacks.pop()
+    assert seen
     (growth,) = printed["summary"]["growth"]
     assert growth["obstacles"] == [1, 3] and growth["obstacle_ratio"] == 3
     assert growth["total_ratio"] == pytest.approx(cases[1]["total_ms"]["p50"] / cases[0]["total_ms"]["p50"])
@@ -312,26 +328,41 @@ def test_bench_speed_summary_from_the_cases():
                 "map_ms": q, "solve_ms": q, "report_ms": q, "do_mpc_ms": None, "do_mpc_ratio": None,
                 "do_mpc_solve_ratio": None, "iterations_p50": 1.0, "status": {"solved": 1}}
 
-    cases = [case("fatrop", "cv", 1, 2.0, 0.2), case("fatrop", "cv", 10, 3.8, 0.3), case("fatrop", "cv", 50, 11.8, 0.5),
-             case("fatrop", "neural", 10, 5.0, 1.1), case("ipopt", "cv", 1, 1.0, 0.1), case("ipopt", "cv", 2, 3.0, 0.1)]
+    cases = [case("fatrop", "cv", 0, 1.0, 0.1), case("fatrop", "cv", 1, 2.0, 0.2), case("fatrop", "cv", 10, 4.0, 0.3),
+             case("fatrop", "cv", 50, 11.8, 0.5), case("fatrop", "neural", 10, 5.0, 1.1),
+             case("ipopt", "cv", 1, 1.0, 0.1), case("ipopt", "cv", 2, 3.0, 0.1), case("ipopt", "cv", 10, 9.0, 0.6),
+             case("ipopt", "neural", 10, 9.5, 1.0), case("sampling", "cv", 1, 1.0, 0.1),
+             case("sampling", "cv", 2, 3.0, 0.1), case("dwa", "cv", 3, 1.0, 0.1)]
     summary = summarize({"cases": cases})
     growth = {(g["solver"], g["predictor"]): g for g in summary["growth"]}
-    assert set(growth) == {("fatrop", "cv"), ("ipopt", "cv")}  # one count of neural: no growth
+    # one count (neural, dwa): no growth; the zero-obstacle case is left out of ratio and slope
+    assert set(growth) == {("fatrop", "cv"), ("ipopt", "cv"), ("sampling", "cv")}
+    assert growth[("sampling", "cv")]["total_ratio"] == pytest.approx(3.0)
+    assert not growth[("sampling", "cv")]["at_most_linear"]
     fc = growth[("fatrop", "cv")]
-    assert fc["total_ratio"] == pytest.approx(5.9) and fc["obstacle_ratio"] == 50 and fc["at_most_linear"]
-    assert fc["ms_per_obstacle"] == pytest.approx(0.2)  # the totals lie on 1.8 + 0.2 n
+    assert fc["obstacles"] == [1, 50] and fc["obstacle_ratio"] == 50 and fc["at_most_linear"]
+    assert fc["total_ratio"] == pytest.approx(5.9)
+    assert fc["ms_per_obstacle"] == pytest.approx(np.polyfit([1, 10, 50], [2.0, 4.0, 11.8], 1)[0])
+    assert fc["ms_per_obstacle"] != pytest.approx((11.8 - 2.0) / 49)  # least squares, not the end points
     ic = growth[("ipopt", "cv")]
-    assert ic["total_ratio"] == pytest.approx(3.0) and not ic["at_most_linear"]
-    (cost,) = summary["predictor_cost"]
-    assert cost["obstacles"] == 10 and cost["predict_ms"] == pytest.approx(0.8)
-    assert cost["total_ms"] == pytest.approx(1.2)
+    assert ic["total_ratio"] == pytest.approx(9.0) and ic["obstacle_ratio"] == 10 and ic["at_most_linear"]
+    cost = {c["solver"]: c for c in summary["predictor_cost"]}
+    assert set(cost) == {"fatrop", "ipopt"}  # paired with the cv case of the same solver and count
+    assert cost["fatrop"]["predict_ms"] == pytest.approx(0.8) and cost["fatrop"]["total_ms"] == pytest.approx(1.0)
+    assert cost["ipopt"]["predict_ms"] == pytest.approx(0.4) and cost["ipopt"]["total_ms"] == pytest.approx(0.5)
+    broken = [dict(c, total_ms={"p50": None, "p90": None, "p99": None, "max": None}) if c["obstacles"] == 50 else c
+              for c in cases]
+    assert {(g["solver"], g["obstacles"][1]) for g in summarize({"cases": broken})["growth"]} == {
+        ("fatrop", 10), ("ipopt", 10), ("sampling", 2)}  # a case without a total is left out, not a TypeError
+    cases = [c for c in cases if c["solver"] != "ipopt"]
     text = format_table({"cases": cases})
     assert "faster than linear" in text and "neural over cv, fatrop, 10 obstacles: prediction +0.80 ms" in text
     assert "garbage" not in text  # no case counted collections
     for c in cases:
         c["gc"] = {"frozen": True, "collections": {"0": 1, "1": 0, "2": 0}, "max_pause_ms": 0.2}
     assert "generation 0 only, longest pause 0.20 ms" in format_table({"cases": cases})
-    cases[1]["gc"] = {"frozen": False, "collections": {"0": 40, "1": 4, "2": 1}, "max_pause_ms": 61.0}
+    ten = next(c for c in cases if (c["solver"], c["predictor"], c["obstacles"]) == ("fatrop", "cv", 10))
+    ten["gc"] = {"frozen": False, "collections": {"0": 40, "1": 4, "2": 1}, "max_pause_ms": 61.0}
     text = format_table({"cases": cases})
     assert "fatrop/cv/10: 40/4/1, 61.0 ms" in text and "fatrop/cv/1:" not in text
 
@@ -389,6 +420,12 @@ def test_bench_speed_rejects_bad_arguments():
         speed_scenario(3, profile="fast")
     with pytest.raises(ValueError, match="max_solve_ms"):
         speed_scenario(3, max_solve_ms=0.0)
+    import argparse
+
+    from riskmpc.bench.speed import _int_list
+
+    with pytest.raises(argparse.ArgumentTypeError, match="distinct"):
+        _int_list("5,5")
     from riskmpc.bench.suites import load_suite
 
     bench = speed_scenario(4, steps=5, solver="fatrop", profile="benchmark", max_solve_ms=5.0)

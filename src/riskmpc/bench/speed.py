@@ -153,7 +153,8 @@ def run_case(
     module docstring). The do-mpc reference solves the planner's problem of every step: after the episode
     (default) or, with ``interleave``, right after the planner at each step. ``freeze_gc``: after the build,
     move every object of the process out of the garbage collector's reach (``gc.freeze``, undone at the end),
-    as a robot process would; the collections during the timed steps are counted either way (``gc``)."""
+    as a robot process would (a process that froze itself stays frozen); the collections while the steps run, the
+    simulator's included, are counted either way (``gc``)."""
     import gc
 
     from riskmpc.planning.planner import Planner
@@ -181,11 +182,9 @@ def run_case(
         ref.reset()
     planner.reset()
     obs, _ = world.reset(seed=cfg.seed)
-    frozen = False
-    if freeze_gc:
-        gc.collect()
-        gc.freeze()
-        frozen = True
+    # a process that froze its objects itself (as the README advises) keeps its freeze: nothing to do or undo
+    already_frozen = gc.get_freeze_count() > 0
+    froze_here = False
     pauses: list[tuple[int, float]] = []
     started = [0.0]
 
@@ -195,7 +194,6 @@ def run_case(
         else:
             pauses.append((int(info["generation"]), (time.perf_counter() - started[0]) * 1e3))
 
-    gc.callbacks.append(on_gc)
     times: dict[str, list[float]] = {k: [] for k in PARTS}
     ref_ms: list[float] = []
     problems: list[Any] = []  # ProblemData of every step, for the do-mpc reference
@@ -206,6 +204,11 @@ def run_case(
     min_clearance = math.inf
     bar = tqdm(total=cfg.steps, desc=cfg.name, disable=not progress, leave=False, unit="step")
     try:
+        if freeze_gc and not already_frozen:
+            gc.collect()
+            gc.freeze()
+            froze_here = True
+        gc.callbacks.append(on_gc)  # counts every collection while the steps run (the world's too)
         for _ in range(cfg.steps):
             result = planner.plan(obs)
             d = result.diagnostics
@@ -229,8 +232,9 @@ def run_case(
             bar.update(1)
     finally:
         bar.close()
-        gc.callbacks.remove(on_gc)
-        if frozen:
+        if on_gc in gc.callbacks:
+            gc.callbacks.remove(on_gc)
+        if froze_here:
             gc.unfreeze()
     if ref is not None and problems:
         for data in tqdm(problems, desc=f"{cfg.name} do-mpc", disable=not progress, leave=False, unit="step"):
@@ -261,7 +265,7 @@ def run_case(
         case["codegen_error"] = codegen_error
     case["status"] = dict(statuses)
     case["gc"] = {
-        "frozen": frozen,
+        "frozen": froze_here or already_frozen,
         "collections": {str(g): sum(1 for gen, _ in pauses if gen == g) for g in (0, 1, 2)},
         "max_pause_ms": max((ms for _, ms in pauses), default=0.0),
     }
@@ -342,14 +346,20 @@ def summarize(result: dict[str, Any]) -> dict[str, Any]:
     for c in cases:
         groups.setdefault((c["solver"], c["predictor"]), []).append(c)
     growth = []
+    def p50(c: dict[str, Any], part: str) -> float:
+        v = (c.get(part) or {}).get("p50")
+        return float(v) if v is not None else math.nan
+
     for (solver, predictor), group in groups.items():
-        group = sorted(group, key=lambda c: c["obstacles"])
-        lo, hi = group[0], group[-1]
-        if len(group) < 2 or lo["obstacles"] < 1 or not lo["total_ms"]["p50"]:
+        # the ratio starts from the smallest count above zero; the slope uses every count with a finite total
+        group = sorted((c for c in group if c["obstacles"] >= 1 and math.isfinite(p50(c, "total_ms"))),
+                       key=lambda c: c["obstacles"])
+        if len({c["obstacles"] for c in group}) < 2:
             continue
+        lo, hi = group[0], group[-1]
         n = np.array([c["obstacles"] for c in group], dtype=float)
-        t = np.array([c["total_ms"]["p50"] for c in group], dtype=float)
-        total_ratio = hi["total_ms"]["p50"] / lo["total_ms"]["p50"]
+        t = np.array([p50(c, "total_ms") for c in group], dtype=float)
+        total_ratio = p50(hi, "total_ms") / p50(lo, "total_ms")
         obstacle_ratio = hi["obstacles"] / lo["obstacles"]
         growth.append({
             "solver": solver, "predictor": predictor, "obstacles": [lo["obstacles"], hi["obstacles"]],
@@ -365,8 +375,8 @@ def summarize(result: dict[str, Any]) -> dict[str, Any]:
             continue
         cost.append({
             "solver": c["solver"], "predictor": c["predictor"], "obstacles": c["obstacles"],
-            "predict_ms": c["predict_ms"]["p50"] - ref["predict_ms"]["p50"],
-            "total_ms": c["total_ms"]["p50"] - ref["total_ms"]["p50"],
+            "predict_ms": p50(c, "predict_ms") - p50(ref, "predict_ms"),
+            "total_ms": p50(c, "total_ms") - p50(ref, "total_ms"),
         })
     ratio = [{"solver": c["solver"], "predictor": c["predictor"], "obstacles": c["obstacles"],
               "ratio": c["do_mpc_ratio"]} for c in cases if c.get("do_mpc_ratio")]
@@ -471,6 +481,8 @@ def _int_list(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
     if not values or any(v < 0 for v in values):
         raise argparse.ArgumentTypeError(f"expected non-negative obstacle counts, got {text!r}")
+    if len(set(values)) != len(values):
+        raise argparse.ArgumentTypeError(f"expected distinct obstacle counts, got {text!r}")
     return values
 
 
