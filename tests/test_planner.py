@@ -46,6 +46,10 @@ def test_public_api_as_documented(planner):
     assert result.states.shape == (13, 5) and result.controls.shape == (12, 2)
     assert result.prediction.ids == (7,)
     assert {"predict_ms", "map_ms", "solve_ms", "total_ms"} <= set(result.diagnostics)
+    d = result.diagnostics
+    # the solve's split: its NLP parameters and the solver library's call are parts of it
+    assert 0.0 < d["parameters_ms"] and 0.0 < d["library_ms"]
+    assert d["parameters_ms"] + d["library_ms"] <= d["solve_ms"] <= d["total_ms"]
     assert set(result.cost_terms) == {"tracking", "control", "smoothness", "terminal", "risk", "map", "safety"}
 
 

@@ -286,7 +286,8 @@ def test_bench_speed_json_structure(tmp_path, capsys):
     assert [c["obstacles"] for c in cases] == [1, 3]
     for c in cases:
         assert c["solver"] == "sampling" and c["predictor"] == "cv"
-        for key in ("total_ms", "predict_ms", "map_ms", "solve_ms", "report_ms", "do_mpc_ms"):
+        for key in ("total_ms", "predict_ms", "map_ms", "solve_ms", "parameters_ms", "library_ms", "report_ms",
+                    "do_mpc_ms"):
             assert set(c[key]) == {"p50", "p90", "p99", "max"}, key
             assert all(v is not None and v >= 0 for v in c[key].values())
             assert c[key]["p50"] <= c[key]["p90"] <= c[key]["p99"] <= c[key]["max"]
@@ -357,7 +358,12 @@ def test_bench_speed_summary_from_the_cases():
     cases = [c for c in cases if c["solver"] != "ipopt"]
     text = format_table({"cases": cases})
     assert "faster than linear" in text and "neural over cv, fatrop, 10 obstacles: prediction +0.80 ms" in text
-    assert "garbage" not in text  # no case counted collections
+    assert "garbage" not in text and "solve p50 =" not in text  # no collections, no split in these cases
+    def pct(v: float) -> dict[str, float]:
+        return {"p50": v, "p90": v, "p99": v, "max": v}
+
+    split = dict(cases[2], parameters_ms=pct(0.3), library_ms=pct(2.5), solve_ms=pct(3.0))
+    assert "fatrop/cv/10: 3.00 = 0.30 + 2.50 + 0.20" in format_table({"cases": [split]})
     for c in cases:
         c["gc"] = {"frozen": True, "collections": {"0": 1, "1": 0, "2": 0}, "max_pause_ms": 0.2}
     assert "generation 0 only, longest pause 0.20 ms" in format_table({"cases": cases})

@@ -55,6 +55,7 @@ __all__ = [
 ]
 
 PARTS = ("total_ms", "predict_ms", "map_ms", "solve_ms")
+SOLVE_PARTS = ("parameters_ms", "library_ms")  # of solve_ms: the NLP parameters, the solver library's call
 PROFILES = ("paper", "benchmark")
 
 
@@ -194,7 +195,7 @@ def run_case(
         else:
             pauses.append((int(info["generation"]), (time.perf_counter() - started[0]) * 1e3))
 
-    times: dict[str, list[float]] = {k: [] for k in PARTS}
+    times: dict[str, list[float]] = {k: [] for k in PARTS + SOLVE_PARTS}
     ref_ms: list[float] = []
     problems: list[Any] = []  # ProblemData of every step, for the do-mpc reference
     report_ms: list[float] = []
@@ -214,6 +215,8 @@ def run_case(
             d = result.diagnostics
             for k in PARTS:
                 times[k].append(float(d[k]))
+            for k in SOLVE_PARTS:
+                times[k].append(float(d.get(k, 0.0)))
             t0 = time.perf_counter()
             dict(result.cost_terms)
             d.get("risk")
@@ -248,7 +251,7 @@ def run_case(
         "max_solve_ms": cfg.planner.solver.max_solve_ms,
         "do_mpc_schedule": None if ref is None else ("interleaved" if interleave else "after"),
     }
-    for k in PARTS:
+    for k in PARTS + SOLVE_PARTS:
         case[k] = percentiles(times[k])
     case["report_ms"] = percentiles(report_ms)
     case["do_mpc_ms"] = percentiles(ref_ms) if ref_ms else None
@@ -339,6 +342,8 @@ def summarize(result: dict[str, Any]) -> dict[str, Any]:
       another one: that predictor's prediction time minus constant velocity's (``predict_ms``) and the same
       for the whole step (``total_ms``; it also holds the solve of a different trajectory);
     * ``do_mpc_ratio``, per case that ran the reference: do-mpc's ``make_step`` over the whole step;
+    * ``solve_split``, per case of a gradient-based solver: the p50s of the solve, of its NLP parameters and of
+      the solver library's own call (the rest of the solve is Python: packing, guards, results);
     * ``gc``, the cases whose timed steps saw garbage collections: their counts per generation and the longest
       pause (a full collection of a process that has not frozen its startup objects takes 50-160 ms)."""
     cases = result["cases"]
@@ -382,7 +387,11 @@ def summarize(result: dict[str, Any]) -> dict[str, Any]:
               "ratio": c["do_mpc_ratio"]} for c in cases if c.get("do_mpc_ratio")]
     collected = [{"solver": c["solver"], "predictor": c["predictor"], "obstacles": c["obstacles"], **c["gc"]}
                  for c in cases if c.get("gc") and any(c["gc"]["collections"].values())]
-    return {"growth": growth, "predictor_cost": cost, "do_mpc_ratio": ratio, "gc": collected}
+    split = [{"solver": c["solver"], "predictor": c["predictor"], "obstacles": c["obstacles"],
+              "solve_ms": p50(c, "solve_ms"), "parameters_ms": p50(c, "parameters_ms"),
+              "library_ms": p50(c, "library_ms")}
+             for c in cases if c.get("library_ms") and p50(c, "library_ms") > 0]
+    return {"growth": growth, "predictor_cost": cost, "do_mpc_ratio": ratio, "gc": collected, "solve_split": split}
 
 
 def format_table(result: dict[str, Any]) -> str:
@@ -419,6 +428,11 @@ def format_table(result: dict[str, Any]) -> str:
             f"{k['predictor']} over cv, {k['solver']}, {k['obstacles']} obstacles: prediction "
             f"{k['predict_ms']:+.2f} ms p50, whole step {k['total_ms']:+.2f} ms p50"
         )
+    if summary.get("solve_split"):
+        lines.append("solve p50 = NLP parameters + solver library + rest (ms): " + "; ".join(
+            f"{k['solver']}/{k['predictor']}/{k['obstacles']}: {k['solve_ms']:.2f} = {k['parameters_ms']:.2f} + "
+            f"{k['library_ms']:.2f} + {k['solve_ms'] - k['parameters_ms'] - k['library_ms']:.2f}"
+            for k in summary["solve_split"]))
     if summary.get("gc"):
         notable = [g for g in summary["gc"]
                    if g["collections"]["1"] or g["collections"]["2"] or g["max_pause_ms"] >= 1.0]

@@ -640,6 +640,8 @@ class AcadosSolver(_GradientSolver):
         cfg = self.cfg
         p, lay = self.parameters(data, guess)
         t_build = time.perf_counter()
+        parameters_ms = (t_build - t0) * 1e3
+        library_ms = 0.0
         ocp = self._get_ocp(lay)
         t_build = time.perf_counter() - t_build
         ocp.set_params(p, data.x0)
@@ -658,7 +660,9 @@ class AcadosSolver(_GradientSolver):
             ocp.set_iterate(xs, us)
             if attempt == 0:  # a shifted previous solution carries (empty) multipliers: acados keeps the real ones
                 ocp.shift_multipliers(warm=guess.lam_g is not None, shift=cfg.solver.acados_shift_multipliers)
+            t_call = time.perf_counter()
             code = ocp.solve()
+            library_ms += (time.perf_counter() - t_call) * 1e3
             us = ocp.read_controls()
             iters += ocp.iterations()
             status = _STATUS.get(code, f"status {code}")
@@ -683,7 +687,7 @@ class AcadosSolver(_GradientSolver):
         elapsed = time.perf_counter() - t0 - t_build
         extra: dict[str, Any] = {"dropped_constraints": self._dropped, "compiled": self.variant,
                                  "plugin": self.plugin, "build_ms": ocp.build_ms if ocp.compiled_now else 0.0,
-                                 "acados_status": code}
+                                 "acados_status": code, "parameters_ms": parameters_ms, "library_ms": library_ms}
         ocp.compiled_now = False
         self.last_stats = {"iter_count": iters, "return_status": status, "success": ok}
         return SolveOutput(

@@ -338,7 +338,9 @@ class Planner:
             solve_ms += res.solve_ms
             valid = res.success and bool(np.all(np.isfinite(res.controls)) and np.all(np.isfinite(res.states)))
             attempts.append({"start": label, "message": res.message, "iterations": res.iterations,
-                             "ok": valid, "solve_ms": res.solve_ms})
+                             "ok": valid, "solve_ms": res.solve_ms,
+                             "parameters_ms": float(res.extra.get("parameters_ms", 0.0)),
+                             "library_ms": float(res.extra.get("library_ms", 0.0))})
             if valid:
                 out = res
                 if label == "reset" and self._prev is not None:
@@ -370,6 +372,10 @@ class Planner:
             "solve_ms": solve_ms,
             "total_ms": total_ms,
             "attempts": attempts,
+            # of solve_ms: the NLP parameters (risk inputs, constraint slots, map window) and the time inside the
+            # solver library's call (IPOPT, fatrop, acados); the rest is packing, guards and results
+            "parameters_ms": sum(a["parameters_ms"] for a in attempts),
+            "library_ms": sum(a["library_ms"] for a in attempts),
             "iterations": sum(a["iterations"] for a in attempts),
             "max_slack": 0.0 if out is None else out.max_slack,
             "psi_ref": data.psi_ref,

@@ -1214,6 +1214,7 @@ class _GradientSolver:
         cfg = self.cfg
         p, lay = self.parameters(data, guess)
         t_build = time.perf_counter()
+        parameters_ms = (t_build - t0) * 1e3
         nlp = self._get(lay)
         self._maybe_compile(nlp)
         t_build = time.perf_counter() - t_build  # building (once per layout) is not part of the budget model
@@ -1240,7 +1241,9 @@ class _GradientSolver:
             stats = nlp.call()
         except RuntimeError as exc:  # CasADi raises on evaluation errors (NaN in the model, ...)
             return SolveOutput(False, np.zeros((n + 1, 5)), np.zeros((n, 2)), f"{self.name} error: {exc}",
-                               solve_ms=(time.perf_counter() - t0) * 1e3)
+                               solve_ms=(time.perf_counter() - t0) * 1e3,
+                               extra={"parameters_ms": parameters_ms,
+                                      "library_ms": (time.perf_counter() - t_call) * 1e3})
         res = nlp.res
         t_done = time.perf_counter()
         self.last_stats = stats
@@ -1261,7 +1264,8 @@ class _GradientSolver:
         bviol = float(np.max(np.maximum(lbx - z, 0.0) + np.maximum(z - ubx, 0.0))) if finite else math.inf
         feasible = finite and max(viol, bviol) < 1e-4
         extra: dict[str, Any] = {"constraint_violation": viol, "dropped_constraints": self._dropped,
-                                 "compiled": nlp.variant, "plugin": self.plugin, "build_ms": t_build * 1e3}
+                                 "compiled": nlp.variant, "plugin": self.plugin, "build_ms": t_build * 1e3,
+                                 "parameters_ms": parameters_ms, "library_ms": (t_done - t_call) * 1e3}
         time_limited = False
         if not (ok and feasible) and (out_of_time or out_of_iter):
             # budget exhausted: the best dynamically feasible rollout of the iterate, the warm start and braking
