@@ -36,8 +36,8 @@ from riskmpc.prediction.neural.models import (
     _CHOL_SHIFT,
     _FEATURES,
     AnyModel,
-    EnsembleModel,
     TrajectoryModel,
+    _members,
 )
 
 __all__ = ["NumpyEnsemble"]
@@ -74,9 +74,8 @@ def _blas_one_thread() -> Iterator[None]:
                 _limiter = None
 
 
-def _members(model: AnyModel) -> list[TrajectoryModel]:
-    raw = list(model.members) if isinstance(model, EnsembleModel) else [model]
-    return [m for m in raw if isinstance(m, TrajectoryModel)]
+def _trajectory_members(model: AnyModel) -> list[TrajectoryModel]:
+    return [m for m in _members(model) if isinstance(m, TrajectoryModel)]
 
 
 def _layers(module: torch.nn.Module | None) -> list[torch.nn.Module]:
@@ -116,7 +115,7 @@ class NumpyEnsemble:
                 "ensemble members must all be TrajectoryModels of the same arch, hidden, layers, cv_residual, "
                 "neighbours and lengths for NumPy inference"
             )
-        members = _members(model)
+        members = _trajectory_members(model)
         first = members[0]
         self.arch, self.obs_length, self.pred_length = first.arch, first.obs_length, first.pred_length
         self.neighbours, self.cv_residual, self.members = first.neighbours, first.cv_residual, len(members)
@@ -200,7 +199,7 @@ class NumpyEnsemble:
     def supports(model: AnyModel) -> bool:
         """Whether every member is a ``TrajectoryModel`` and they share what stacking needs (arch, hidden,
         layers, cv_residual, neighbours, obs_length, pred_length)."""
-        raw = list(model.members) if isinstance(model, EnsembleModel) else [model]
+        raw = _members(model)
         if not raw or not all(isinstance(m, TrajectoryModel) for m in raw):
             return False
         keys = {(m.arch, m.hidden, m.layers, m.cv_residual, m.neighbours, m.obs_length, m.pred_length)
