@@ -327,19 +327,14 @@ class NeuralPredictor:
         tau = np.maximum(tau, 0.0)
         t_end = n * dtm
         inside = tau <= t_end + 1e-12
-        if b and np.all(tau == tau[:1]):  # every row asks for the same times: one row of weights
-            x = np.clip(tau[0] / dtm, 0.0, float(n))
-            k = np.minimum(np.floor(x).astype(int), n - 1)
-            w = (x - k)[None, :, None]
-            m_in = (1.0 - w) * mean_ext[:, k] + w * mean_ext[:, k + 1]
-            c_in = (1.0 - w[..., None]) * cov_ext[:, k] + w[..., None] * cov_ext[:, k + 1]
-        else:
-            x = np.clip(tau / dtm, 0.0, float(n))
-            k = np.minimum(np.floor(x).astype(int), n - 1)
-            w = (x - k)[..., None]
-            rows = np.arange(b)[:, None]
-            m_in = (1.0 - w) * mean_ext[rows, k] + w * mean_ext[rows, k + 1]
-            c_in = (1.0 - w[..., None]) * cov_ext[rows, k] + w[..., None] * cov_ext[rows, k + 1]
+        shared = bool(b) and bool(np.all(tau == tau[:1]))  # every row asks for the same times: one row of weights
+        x = np.clip((tau[:1] if shared else tau) / dtm, 0.0, float(n))  # (1 or B, H)
+        k = np.minimum(np.floor(x).astype(int), n - 1)
+        w = (x - k)[..., None]
+        # grid points k and k + 1 of every row: one column index for all rows, or one per row
+        at = (lambda a, kk: a[:, kk[0]]) if shared else (lambda a, kk: a[np.arange(b)[:, None], kk])
+        m_in = (1.0 - w) * at(mean_ext, k) + w * at(mean_ext, k + 1)
+        c_in = (1.0 - w[..., None]) * at(cov_ext, k) + w[..., None] * at(cov_ext, k + 1)
         if np.all(inside):
             return m_in, c_in
         vel = (mean_ext[:, n] - mean_ext[:, n - 1]) / dtm  # (B, 2), m/s
