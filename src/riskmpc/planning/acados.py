@@ -636,11 +636,9 @@ class AcadosSolver(_GradientSolver):
         return xs, stages[:, ocp.nx :].copy()
 
     def solve(self, data: ProblemData, guess: Guess) -> SolveOutput:
-        t0 = time.perf_counter()
         cfg = self.cfg
-        p, lay = self.parameters(data, guess)
+        p, lay, t0, parameters_ms = self.timed_parameters(data, guess)
         t_build = time.perf_counter()
-        parameters_ms = (t_build - t0) * 1e3
         library_ms = 0.0
         ocp = self._get_ocp(lay)
         t_build = time.perf_counter() - t_build

@@ -1209,12 +1209,17 @@ class _GradientSolver:
         return dict(zip(names, vals.tolist(), strict=True))
 
     # ------------------------------------------------------------------ solve
-    def solve(self, data: ProblemData, guess: Guess) -> SolveOutput:
+    def timed_parameters(self, data: ProblemData, guess: Guess) -> tuple[FloatArray, _Layout, float, float]:
+        """``parameters`` and when the solve began: (p, layout, start (perf_counter s), parameters_ms); the
+        common start of every solve of this NLP (the acados backend's too)."""
         t0 = time.perf_counter()
-        cfg = self.cfg
         p, lay = self.parameters(data, guess)
+        return p, lay, t0, (time.perf_counter() - t0) * 1e3
+
+    def solve(self, data: ProblemData, guess: Guess) -> SolveOutput:
+        cfg = self.cfg
+        p, lay, t0, parameters_ms = self.timed_parameters(data, guess)
         t_build = time.perf_counter()
-        parameters_ms = (t_build - t0) * 1e3
         nlp = self._get(lay)
         self._maybe_compile(nlp)
         t_build = time.perf_counter() - t_build  # building (once per layout) is not part of the budget model
