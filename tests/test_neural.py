@@ -593,6 +593,30 @@ def test_neighbours_from_histories_equal_the_interpolated_ones() -> None:
     np.testing.assert_allclose(together.mean[2], alone.mean[0], rtol=0, atol=1e-6)  # float32 batches of 6 and 1
 
 
+@pytest.mark.parametrize("stamp_dt", [0.4, 0.4 * (1 + 1e-7), 0.3])
+def test_histories_on_the_model_grid_are_the_tracks_positions(stamp_dt: float) -> None:
+    """Tracks stamped at the model's rate (dt_m = 0.4 s here, with the round-off of accumulated stamps): the
+    history is the last h positions themselves; stamps off that grid (1e-7 relative, or another rate) are
+    interpolated, as np.interp does."""
+    from riskmpc.prediction.neural.predictor import _TrackTable
+
+    pred = _predictor()
+    h = pred.obs_length
+    rng = np.random.default_rng(5)
+    t = np.cumsum(np.full(14, stamp_dt)) + 0.1  # accumulated: not exactly k dt
+    tracks = [Track(id=i, times=t, positions=rng.normal(0.0, 1.0, (t.size, 2))) for i in range(4)]
+    hist, ok = pred._histories(_TrackTable(tracks), np.arange(4))
+    assert np.all(ok)
+    grid = t[-1] - pred.model_dt * np.arange(h - 1, -1, -1)
+    for i, tr in enumerate(tracks):
+        ref = np.column_stack([np.interp(grid, tr.times, tr.positions[:, d]) for d in (0, 1)])
+        np.testing.assert_allclose(hist[i], ref, rtol=0, atol=1e-9)
+        if stamp_dt == 0.4:
+            np.testing.assert_array_equal(hist[i], tr.positions[-h:])
+        else:
+            assert not np.array_equal(hist[i], tr.positions[-h:])
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.integers(0, 10_000), st.integers(1, 6))
 def test_track_table_interpolates_like_np_interp(seed: int, tracks: int) -> None:

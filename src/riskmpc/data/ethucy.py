@@ -415,16 +415,18 @@ def nearest_neighbours(
     n = cur.shape[0]
     if n == 0 or k == 0 or b == 0:
         return out, mask
-    d = np.linalg.norm(cur[None, :, :] - centre[:, None, :], axis=-1)
+    diff = cur[None, :, :] - centre[:, None, :]
+    d = np.hypot(diff[..., 0], diff[..., 1])
     if exclude is not None:
         rows = np.flatnonzero(exclude >= 0)
         d[rows, exclude[rows]] = np.inf
     take = min(k, n)
     idx = np.argsort(d, axis=1, kind="stable")[:, :take]
-    valid = np.isfinite(np.take_along_axis(d, idx, axis=1))
+    valid = np.isfinite(d[np.arange(b)[:, None], idx])
     out[:, :take, 0] = prev[idx]
     out[:, :take, 1] = cur[idx]
-    out[:, :take][~valid] = 0.0
+    if not np.all(valid):
+        out[:, :take][~valid] = 0.0
     mask[:, :take] = valid
     return out, mask
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 import contextlib
 import threading
 from collections.abc import Iterator
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -102,6 +102,21 @@ def _stack_linear(layers: list[torch.nn.Module], col_scale: list[np.ndarray] | N
     return np.ascontiguousarray(np.stack(ws), dtype=F32), np.ascontiguousarray(np.stack(bs), dtype=F32)
 
 
+def _f32(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=F32)
+
+
+class _Recurrent(NamedTuple):
+    """One recurrent layer of every member: input weights (M, in, .) and biases (M, 1, .), hidden weights
+    (M, h, .) per block of gates ([r z], [n] for a GRU; [i f g o] for an LSTM) and the GRU's b_hn (M, 1, h)
+    (zeros for an LSTM), the logistic gates' rows halved."""
+
+    w_ih: list[np.ndarray]
+    b_i: list[np.ndarray]
+    w_hh: list[np.ndarray]
+    b_hn: np.ndarray
+
+
 class NumpyEnsemble:
     """A ``TrajectoryModel`` or an ``EnsembleModel`` of them, for inference in NumPy; see the module docstring.
 
@@ -124,7 +139,7 @@ class NumpyEnsemble:
         self.scale = scale.astype(F32)  # (M,), m
         inv = 1.0 / scale
         h = self.hidden
-        self._rnn: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._rnn: list[_Recurrent] = []
         self._mlp: list[tuple[np.ndarray, np.ndarray]] = []
         if first.arch in ("gru", "lstm"):
             gates = 3 if first.arch == "gru" else 4
@@ -156,8 +171,16 @@ class NumpyEnsemble:
                     w_hh.append((wh * half[:, None]).T)
                     b_i.append((bi * half)[None, :])
                     b_h.append((bh * half)[None, :])
-                self._rnn.append(tuple(np.ascontiguousarray(np.stack(a), dtype=F32)  # type: ignore[arg-type]
-                                       for a in (w_ih, w_hh, b_i, b_h)))
+                wi_s, wh_s, bi_s, bh_s = (np.stack(a) for a in (w_ih, w_hh, b_i, b_h))
+                # GRU: the gates r, z and the candidate n as separate products, so that every array of the
+                # recurrence is contiguous (NumPy is ~2.5x slower on column slices of these small arrays)
+                cut = [slice(0, 2 * h), slice(2 * h, 3 * h)] if first.arch == "gru" else [slice(None)]
+                self._rnn.append(_Recurrent(
+                    w_ih=[_f32(wi_s[..., c]) for c in cut],
+                    b_i=[_f32(bi_s[..., c]) for c in cut],
+                    w_hh=[_f32(wh_s[..., c]) for c in cut],
+                    b_hn=_f32(bh_s[..., cut[-1]]),
+                ))
         else:
             steps = first.obs_length - 1
             seqs = [_layers(m.encoder) for m in members]
@@ -178,10 +201,13 @@ class NumpyEnsemble:
         w2c, b2c = _stack_linear([_layers(m.cov_head)[2] for m in members])
         self._head1 = (np.ascontiguousarray(np.concatenate([w1m, w1c], axis=2)),
                        np.ascontiguousarray(np.concatenate([b1m, b1c], axis=2)))
-        w2 = np.zeros((len(members), 2 * h, 5 * p), dtype=F32)
-        w2[:, :h, : 2 * p] = w2m
+        w2 = np.zeros((len(members), 2 * h, 5 * p))
+        w2[:, :h, : 2 * p] = w2m * scale[:, None, None]  # mean offsets in m
         w2[:, h:, 2 * p :] = w2c
-        self._head2 = (w2, np.ascontiguousarray(np.concatenate([b2m, b2c], axis=2)))
+        b2 = np.concatenate([b2m * scale[:, None, None], b2c], axis=2).astype(np.float64)
+        b2[..., 2 * p :].reshape(len(members), 1, p, 3)[..., :2] += _CHOL_SHIFT  # softplus(x + shift): diagonal
+        self._head2 = (_f32(w2), _f32(b2))
+        self._steps = np.arange(1, p + 1, dtype=F32)[:, None]  # (N_p, 1): k of the CV residual
         # the largest m n k per batch row of any product above: batches up to rows_single_thread rows stay
         # under OpenBLAS' threading threshold without a limit
         steps = self.obs_length - 1
@@ -216,24 +242,37 @@ class NumpyEnsemble:
             for w, bias in self._mlp:
                 x = np.maximum(x @ w + bias, 0.0)
             return x
-        seq: np.ndarray = feats.reshape(1, b * steps, _FEATURES)  # every member reads the same features
-        for layer, (w_ih, w_hh, b_i, b_h) in enumerate(self._rnn):
+        # time-major rows (t, b): every member reads the same features
+        seq: np.ndarray = feats.transpose(1, 0, 2).reshape(1, steps * b, _FEATURES)
+        state = np.zeros((m_count, b, h), dtype=F32)
+        for layer, rec in enumerate(self._rnn):
             last = layer == len(self._rnn) - 1  # its outputs are only the final state
-            gi = (seq @ w_ih + b_i).reshape(m_count, b, steps, w_ih.shape[2])
+            # input parts of the gates, (T, M, B, .) contiguous per step
+            gi = [np.ascontiguousarray((seq @ w + bias).reshape(m_count, steps, b, w.shape[2]).transpose(1, 0, 2, 3))
+                  for w, bias in zip(rec.w_ih, rec.b_i, strict=True)]
             state = np.zeros((m_count, b, h), dtype=F32)
             cell = np.zeros((m_count, b, h), dtype=F32)
-            outs = np.empty((m_count, b, 0 if last else steps, h), dtype=F32)
+            outs = np.empty((0 if last else steps, m_count, b, h), dtype=F32)
             for t in range(steps):
-                g = gi[:, :, t]
-                gh = state @ w_hh
                 if self.arch == "gru":
-                    rz = np.tanh(g[..., : 2 * h] + gh[..., : 2 * h])
+                    w_rz, w_n = rec.w_hh
+                    rz = state @ w_rz
+                    rz += gi[0][t]
+                    np.tanh(rz, out=rz)
                     rz *= 0.5
-                    rz += 0.5
-                    n = np.tanh(g[..., 2 * h :] + rz[..., :h] * (gh[..., 2 * h :] + b_h[..., 2 * h :]))
-                    state = n + rz[..., h:] * (state - n)  # (1 - z) n + z h
+                    rz += 0.5  # [r, z]
+                    n = state @ w_n
+                    n += rec.b_hn
+                    n *= rz[..., :h]
+                    n += gi[1][t]
+                    np.tanh(n, out=n)
+                    state = state - n
+                    state *= rz[..., h:]
+                    state += n  # (1 - z) n + z h
                 else:
-                    a = np.tanh(g + gh)
+                    a = state @ rec.w_hh[0]
+                    a += gi[0][t]
+                    np.tanh(a, out=a)
                     a[..., : 2 * h] += 1.0
                     a[..., : 2 * h] *= 0.5
                     a[..., 3 * h :] += 1.0
@@ -241,8 +280,9 @@ class NumpyEnsemble:
                     cell = a[..., h : 2 * h] * cell + a[..., :h] * a[..., 2 * h : 3 * h]
                     state = a[..., 3 * h :] * np.tanh(cell)
                 if not last:
-                    outs[:, :, t] = state
-            seq = outs.reshape(m_count, -1, h)
+                    outs[t] = state
+            if not last:
+                seq = outs.transpose(1, 0, 2, 3).reshape(m_count, steps * b, h)
         return state
 
     def _pool(self, positions: np.ndarray, neighbours: np.ndarray | None, mask: np.ndarray | None) -> np.ndarray:
@@ -261,13 +301,19 @@ class NumpyEnsemble:
         x[..., 2:4] = rel_disp
         x[..., 4] = 1.0 / (1.0 + np.sqrt(rel[..., 0] ** 2 + rel[..., 1] ** 2))
         (w1, b1), (w2, b2) = self._social
-        e = np.maximum(x.reshape(1, b * k, 5) @ w1 + b1, 0.0)
-        e = np.maximum(e @ w2 + b2, 0.0).reshape(self.members, b, k, h)
+        e = x.reshape(1, b * k, 5) @ w1
+        e += b1
+        np.maximum(e, 0.0, out=e)
+        e = e @ w2
+        e += b2
+        np.maximum(e, 0.0, out=e)
+        e = e.reshape(self.members, b, k, h)
         if mask is not None:
             if mask.shape != (b, k):
                 raise ValueError(f"mask must have shape ({b}, {k}), got {tuple(mask.shape)}")
-            np.copyto(e, 0.0, where=~mask[None, :, :, None])  # embeddings are >= 0 (ReLU): 0 is neutral for max
-        return e.max(axis=2)
+            if not mask.all():  # embeddings are >= 0 (ReLU): 0 is neutral for the max
+                np.copyto(e, 0.0, where=~mask[None, :, :, None])
+        return np.maximum.reduce(e, axis=2)
 
     def predict(
         self, positions: np.ndarray, neighbours: np.ndarray | None = None, mask: np.ndarray | None = None
@@ -297,23 +343,28 @@ class NumpyEnsemble:
             code = np.concatenate([code, self._pool(pos, nb, mk)], axis=-1)
         w1, b1 = self._head1
         w2, b2 = self._head2
-        out = np.maximum(code @ w1 + b1, 0.0) @ w2 + b2  # (M, B, 5 N_p): mean offsets, then Cholesky entries
-        s = self.scale[:, None, None, None]
-        mean = out[..., : 2 * p].reshape(m_count, b, p, 2) * s  # offsets in m
+        hid = code @ w1
+        hid += b1
+        np.maximum(hid, 0.0, out=hid)
+        out = hid @ w2
+        out += b2  # (M, B, 5 N_p): mean offsets in m, then the Cholesky entries (diagonal ones shifted)
+        mean = out[..., : 2 * p].reshape(m_count, b, p, 2)
+        base = pos[:, -1:, :]  # the last position, plus the CV residual's k d_{h-1}
         if self.cv_residual:
-            steps = np.arange(1, p + 1, dtype=F32)
-            mean = mean + steps[None, None, :, None] * feats[None, :, -1:, :2]
-        mean = mean + pos[None, :, -1:, :]
+            base = base + self._steps * feats[:, -1:, :2]
+        mean = mean + base
         raw = out[..., 2 * p :].reshape(m_count, b, p, 3)
-        diag = np.logaddexp(F32(0.0), raw[..., :2] + F32(_CHOL_SHIFT)) + F32(_CHOL_EPS)  # softplus, as in forward
-        s2 = (self.scale**2)[:, None, None]
-        d0, d1, off = diag[..., 0], diag[..., 1], raw[..., 2]
-        cxx, cxy, cyy = d0 * d0 * s2, d0 * off * s2, (off * off + d1 * d1) * s2  # L L^T, L = [[d0, 0], [off, d1]]
-        mix = mean.mean(axis=0)  # (B, N_p, 2)
-        dev = mean - mix[None]
+        diag = np.logaddexp(F32(0.0), raw[..., :2])  # softplus, as in forward
+        diag += F32(_CHOL_EPS)
+        diag *= self.scale[:, None, None, None]  # L in m: L = s [[d0, 0], [off, d1]]
+        off = raw[..., 2] * self.scale[:, None, None]
+        d0, d1 = diag[..., 0], diag[..., 1]
+        inv_m = F32(1.0 / m_count)
+        mix = np.add.reduce(mean, axis=0) * inv_m  # (B, N_p, 2)
+        dev = mean - mix
         dx, dy = dev[..., 0], dev[..., 1]
-        cov = np.empty((b, p, 2, 2), dtype=F32)
-        cov[..., 0, 0] = (cxx + dx * dx).mean(axis=0)
-        cov[..., 0, 1] = cov[..., 1, 0] = (cxy + dx * dy).mean(axis=0)
-        cov[..., 1, 1] = (cyy + dy * dy).mean(axis=0)
+        cov = np.empty((b, p, 2, 2), dtype=F32)  # (1/M) sum over members of L L^T + dev dev^T
+        cov[..., 0, 0] = np.add.reduce(d0 * d0 + dx * dx, axis=0) * inv_m
+        cov[..., 0, 1] = cov[..., 1, 0] = np.add.reduce(d0 * off + dx * dy, axis=0) * inv_m
+        cov[..., 1, 1] = np.add.reduce(off * off + d1 * d1 + dy * dy, axis=0) * inv_m
         return mix, cov

@@ -1,7 +1,8 @@
 """``NeuralPredictor``: the learned predictor of eq. (10)-(14) behind the ``Predictor`` protocol.
 
 1. History and neighbours. Each track is resampled to the model's time step dt_m by linear
-   interpolation on the grid t_last - (h-1) dt_m, ..., t_last (tracks may have arbitrary time stamps).
+   interpolation on the grid t_last - (h-1) dt_m, ..., t_last (tracks may have arbitrary time stamps; tracks
+   whose last h stamps are that grid to within 1e-9 dt_m, a sensor at the model's rate, give their positions).
    A track spanning less than (h-1) dt_m cannot fill the history and falls back to constant velocity.
    For a social model the
    other tracks observed at t_last (within dt_m) are the candidate neighbours, each given by its
@@ -47,6 +48,7 @@ __all__ = ["FALLBACK_SOURCE", "PROTOCOLS", "NeuralPredictor", "shipped_model_pat
 FALLBACK_SOURCE = "cv-fallback"
 PROTOCOLS: tuple[str, ...] = ("planner", "benchmark")
 _SPAN_TOL = 1e-6  # s
+_GRID_TOL = 1e-9  # in units of dt_m: a stamp this close to a history grid point is that point
 
 
 def shipped_model_path(protocol: str) -> Path:
@@ -222,6 +224,11 @@ class NeuralPredictor:
         full = np.flatnonzero(ok)
         if full.size:
             offsets = dtm * np.arange(-(h - 1), 1)
+            n0 = int(table.lengths[0])
+            if table.uniform and n0 >= h and full.size == rows.size:  # one sensor for all: its last h stamps
+                stamps = table.times[0, n0 - h : n0]
+                if np.all(np.abs(stamps - (stamps[-1] + offsets)) <= _GRID_TOL * dtm):  # on the model's grid
+                    return table.positions[rows, n0 - h : n0], ok
             out[full] = table.at(rows[full], table.last[rows[full]][:, None] + offsets[None, :])
         return out, ok
 
@@ -279,7 +286,7 @@ class NeuralPredictor:
         net = self._inference_model()
         if isinstance(net, NumpyEnsemble):  # its covariances are symmetric by construction
             mean_f, cov_f = net.predict(rel, nb_rel, mask)
-            return mean_f.astype(float), cov_f.astype(float) * self.scales[None, :, None, None]
+            return mean_f.astype(float), np.multiply(cov_f, self.scales[:, None, None], dtype=float)
         else:
             threads = torch.get_num_threads()
             torch.set_num_threads(1)  # a tiny forward pass: one thread avoids spinning against the solver
@@ -379,12 +386,15 @@ class NeuralPredictor:
         if use.size:
             nb, nb_mask = self._neighbours(table, targets[use], hist[use] if rows is None else None)
             offsets, covs = self._network(hist[use], nb, nb_mask)
-            finite = np.all(np.isfinite(offsets), axis=(1, 2)) & np.all(np.isfinite(covs), axis=(1, 2, 3))
-            # positive definiteness of every step (the Cholesky form guarantees it up to round-off); a row whose
-            # determinant overflows (absurd inputs) fails the check and is predicted by the fallback
+            # finite rows (a NaN or an infinity anywhere makes the row's sum non-finite), positive definite at
+            # every step (the Cholesky form guarantees it up to round-off); a row whose sum or determinant
+            # overflows (absurd inputs) fails the check and is predicted by the fallback
             with np.errstate(over="ignore", invalid="ignore"):
+                b = offsets.shape[0]
+                finite = np.isfinite(np.add.reduce(offsets.reshape(b, -1), axis=1)
+                                     + np.add.reduce(covs.reshape(b, -1), axis=1))
                 det = covs[..., 0, 0] * covs[..., 1, 1] - covs[..., 0, 1] * covs[..., 1, 0]
-            finite &= np.all((covs[..., 0, 0] > 0) & (det > 0), axis=1)
+                finite &= np.logical_and.reduce((covs[..., 0, 0] > 0) & (det > 0), axis=1)
             ok[use[~finite]] = False
             good = use[finite]
             if good.size:
