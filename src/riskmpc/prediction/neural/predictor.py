@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from riskmpc.data.ethucy import nearest_neighbours
 from riskmpc.prediction.base import Predictor
 from riskmpc.prediction.neural.checkpoint import load_checkpoint
 from riskmpc.prediction.neural.inference import NumpyEnsemble
@@ -197,6 +198,8 @@ class NeuralPredictor:
         self.fallback = fallback if fallback is not None else _default_fallback()
         self.min_std = float(min_std)
         self.source = model.arch
+        # the NumPy copy of the weights now, not in the first step that has histories (~10 ms inside a loop)
+        self._inference_model()
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -241,8 +244,6 @@ class NeuralPredictor:
     def _neighbours(self, table: _TrackTable, rows: np.ndarray, hist: FloatArray | None = None
                     ) -> tuple[FloatArray, np.ndarray]:
         """``neighbour_inputs`` for ``rows`` of ``table``; ``hist``: the rows' histories, if known."""
-        from riskmpc.data.ethucy import nearest_neighbours
-
         k = self.model.neighbours
         out = np.zeros((rows.size, k, 2, 2))
         mask = np.zeros((rows.size, k), dtype=bool)
