@@ -595,26 +595,39 @@ def test_neighbours_from_histories_equal_the_interpolated_ones() -> None:
 
 @pytest.mark.parametrize("stamp_dt", [0.4, 0.4 * (1 + 1e-7), 0.3])
 def test_histories_on_the_model_grid_are_the_tracks_positions(stamp_dt: float) -> None:
-    """Tracks stamped at the model's rate (dt_m = 0.4 s here, with the round-off of accumulated stamps): the
-    history is the last h positions themselves; stamps off that grid (1e-7 relative, or another rate) are
-    interpolated, as np.interp does."""
+    """Tracks stamped at the model's rate (dt_m = 0.4 s here, with the round-off of accumulated stamps), of
+    different lengths: the histories are the last h positions themselves and the prediction is the general
+    path's (interpolation, ``predict_rows`` with rows); stamps off that grid (1e-7 relative, another rate) or
+    not shared by every track take the general path."""
     from riskmpc.prediction.neural.predictor import _TrackTable
 
     pred = _predictor()
     h = pred.obs_length
     rng = np.random.default_rng(5)
     t = np.cumsum(np.full(14, stamp_dt)) + 0.1  # accumulated: not exactly k dt
-    tracks = [Track(id=i, times=t, positions=rng.normal(0.0, 1.0, (t.size, 2))) for i in range(4)]
-    hist, ok = pred._histories(_TrackTable(tracks), np.arange(4))
+    tracks = [Track(id=i, times=t[i:], positions=np.cumsum(rng.normal(0.0, 0.3, (t.size - i, 2)), axis=0))
+              for i in range(4)]
+    grid = pred._grid_histories(tracks)
+    rows = np.arange(4)
+    hist, ok = pred._histories(_TrackTable(tracks), rows)  # interpolated
     assert np.all(ok)
-    grid = t[-1] - pred.model_dt * np.arange(h - 1, -1, -1)
+    if stamp_dt != 0.4:
+        assert grid is None
+        return
+    assert grid is not None and grid[1] == t[-1]
     for i, tr in enumerate(tracks):
-        ref = np.column_stack([np.interp(grid, tr.times, tr.positions[:, d]) for d in (0, 1)])
-        np.testing.assert_allclose(hist[i], ref, rtol=0, atol=1e-9)
-        if stamp_dt == 0.4:
-            np.testing.assert_array_equal(hist[i], tr.positions[-h:])
-        else:
-            assert not np.array_equal(hist[i], tr.positions[-h:])
+        np.testing.assert_array_equal(grid[0][i], tr.positions[-h:])
+        np.testing.assert_allclose(grid[0][i], hist[i], rtol=0, atol=1e-9)
+    now = t[-1] + 0.05
+    fast, general = pred.predict(tracks, 6, 0.3, now=now), pred.predict_rows(tracks, rows, 6, 0.3, now=now)
+    np.testing.assert_allclose(fast.mean, general.mean, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(fast.cov, general.cov, rtol=1e-5, atol=1e-9)
+    assert fast.sources == general.sources == ("lstm",) * 4
+    # one track whose last stamp differs: no shared grid
+    moved = [*tracks[:3], Track(id=3, times=t[3:] + 0.01, positions=tracks[3].positions)]
+    assert pred._grid_histories(moved) is None
+    short = [*tracks[:3], Track(id=3, times=t[-2:], positions=tracks[3].positions[-2:])]
+    assert pred._grid_histories(short) is None
 
 
 @settings(max_examples=60, deadline=None)

@@ -1,8 +1,10 @@
 """``NeuralPredictor``: the learned predictor of eq. (10)-(14) behind the ``Predictor`` protocol.
 
 1. History and neighbours. Each track is resampled to the model's time step dt_m by linear
-   interpolation on the grid t_last - (h-1) dt_m, ..., t_last (tracks may have arbitrary time stamps; tracks
-   whose last h stamps are that grid to within 1e-9 dt_m, a sensor at the model's rate, give their positions).
+   interpolation on the grid t_last - (h-1) dt_m, ..., t_last (tracks may have arbitrary time stamps). When
+   every track's last h stamps are one shared grid of step dt_m (to 1e-9 dt_m: a tracker at the model's rate),
+   the histories are the tracks' last h positions and the neighbours the histories' last two points, taken
+   without interpolation (``_grid_histories``; the same inputs to ~1e-10 m).
    A track spanning less than (h-1) dt_m cannot fill the history and falls back to constant velocity.
    For a social model the
    other tracks observed at t_last (within dt_m) are the candidate neighbours, each given by its
@@ -198,6 +200,7 @@ class NeuralPredictor:
         self.fallback = fallback if fallback is not None else _default_fallback()
         self.min_std = float(min_std)
         self.source = model.arch
+        self._grid = self.model_dt * np.arange(-(self.obs_length - 1), 1)  # history times before the last stamp
         # the NumPy copy of the weights now, not in the first step that has histories (~10 ms inside a loop)
         self._inference_model()
 
@@ -226,14 +229,31 @@ class NeuralPredictor:
         ok = table.last[rows] - table.first[rows] >= span - _SPAN_TOL * max(1.0, span)
         full = np.flatnonzero(ok)
         if full.size:
-            offsets = dtm * np.arange(-(h - 1), 1)
-            n0 = int(table.lengths[0])
-            if table.uniform and n0 >= h and full.size == rows.size:  # one sensor for all: its last h stamps
-                stamps = table.times[0, n0 - h : n0]
-                if np.all(np.abs(stamps - (stamps[-1] + offsets)) <= _GRID_TOL * dtm):  # on the model's grid
-                    return table.positions[rows, n0 - h : n0], ok
-            out[full] = table.at(rows[full], table.last[rows[full]][:, None] + offsets[None, :])
+            out[full] = table.at(rows[full], table.last[rows[full]][:, None] + self._grid[None, :])
         return out, ok
+
+    def _grid_histories(self, tracks: Sequence[Track]) -> tuple[FloatArray, float] | None:
+        """The histories (J, h, 2) of all ``tracks`` and their common last stamp when every track's last h
+        stamps are the same and lie on the model's grid (to 1e-9 dt_m): each history is then the track's last
+        h positions, as ``_histories`` finds; None otherwise (tracks too short, stamps that differ between
+        tracks or off the grid)."""
+        h = self.obs_length
+        if min(map(len, tracks)) < h:
+            return None
+        stamps = np.stack([tr.times[-h:] for tr in tracks])
+        s0 = stamps[0]
+        if not (stamps == s0).all() or not (np.abs(s0 - (s0[-1] + self._grid)) <= _GRID_TOL * self.model_dt).all():
+            return None
+        return np.stack([tr.positions[-h:] for tr in tracks]), float(s0[-1])
+
+    def _grid_neighbours(self, hist: FloatArray) -> tuple[FloatArray, np.ndarray]:
+        """``_neighbours`` of tracks whose histories ``hist`` (J, h, 2) are on a shared grid
+        (``_grid_histories``): the candidates' positions at t and t - dt_m are the histories' last two points."""
+        k, rows = self.model.neighbours, hist.shape[0]
+        if k == 0 or rows < 2:
+            return np.zeros((rows, k, 2, 2)), np.zeros((rows, k), dtype=bool)
+        cur = hist[:, -1]
+        return nearest_neighbours(cur, cur, hist[:, -2], k, np.arange(rows))
 
     def neighbour_inputs(self, tracks: Sequence[Track], rows: np.ndarray) -> tuple[FloatArray, np.ndarray]:
         """Neighbours (len(rows), K, 2, 2) = positions [t - dt_m, t] of the K nearest other tracks at each
@@ -381,11 +401,21 @@ class NeuralPredictor:
         mean = np.zeros((j, horizon, 2))
         cov = np.zeros((j, horizon, 2, 2))
         sources = [self.source] * j
-        table = _TrackTable(tracks)
-        hist, ok = self._histories(table, targets)
-        use = np.flatnonzero(ok)
+        grid = self._grid_histories(tracks) if rows is None else None
+        if grid is not None:  # the common case of a robot's tracker: histories and neighbours are slices
+            hist, t_end = grid
+            ok = np.ones(j, dtype=bool)
+            use = targets
+            t_last, last_pos = np.full(j, t_end), hist[:, -1]
+            nb, nb_mask = self._grid_neighbours(hist)
+        else:
+            table = _TrackTable(tracks)
+            hist, ok = self._histories(table, targets)
+            use = np.flatnonzero(ok)
+            t_last, last_pos = table.last[targets], table.last_position[targets]
+            if use.size:
+                nb, nb_mask = self._neighbours(table, targets[use], hist[use] if rows is None else None)
         if use.size:
-            nb, nb_mask = self._neighbours(table, targets[use], hist[use] if rows is None else None)
             offsets, covs = self._network(hist[use], nb, nb_mask)
             # finite rows (a NaN or an infinity anywhere makes the row's sum non-finite), positive definite at
             # every step (the Cholesky form guarantees it up to round-off); a row whose sum or determinant
@@ -399,12 +429,10 @@ class NeuralPredictor:
             ok[use[~finite]] = False
             good = use[finite]
             if good.size:
-                t_last = table.last[targets[good]]
-                start = np.zeros_like(t_last) if now is None else float(now) - t_last
+                start = np.zeros(good.size) if now is None else float(now) - t_last[good]
                 tau = start[:, None] + dt * np.arange(1, horizon + 1)[None, :]
                 m, c = self._map_times(offsets[finite], covs[finite], tau)
-                last = table.last_position[targets[good]]
-                mean[good] = last[:, None, :] + m
+                mean[good] = last_pos[good][:, None, :] + m
                 cov[good] = c
         fb = np.flatnonzero(~ok)
         if fb.size:
