@@ -254,7 +254,15 @@ class NumpyEnsemble:
             cell = np.zeros((m_count, b, h), dtype=F32)
             outs = np.empty((0 if last else steps, m_count, b, h), dtype=F32)
             for t in range(steps):
-                if self.arch == "gru":
+                if self.arch == "gru" and t == 0:  # h_0 = 0: no hidden products (the same numbers)
+                    rz = np.tanh(gi[0][0])
+                    rz *= 0.5
+                    rz += 0.5
+                    n = rz[..., :h] * rec.b_hn
+                    n += gi[1][0]
+                    np.tanh(n, out=n)
+                    state = n - rz[..., h:] * n
+                elif self.arch == "gru":
                     w_rz, w_n = rec.w_hh
                     rz = state @ w_rz
                     rz += gi[0][t]

@@ -311,8 +311,9 @@ class ModelFingerprint:
         for mod in model.modules():
             for table in (mod._modules, mod._parameters, mod._buffers):
                 self._slots.extend((table, k, v) for k, v in table.items())
-        self._tensors = [v for _, _, v in self._slots if isinstance(v, Tensor)]
-        self._versions = [_version(t) for t in self._tensors]
+        # an inference tensor (made under torch.inference_mode) has no version counter: its slot is checked
+        self._tensors = [v for _, _, v in self._slots if isinstance(v, Tensor) and _version(v) >= 0]
+        self._versions = [t._version for t in self._tensors]
         self._configs = self._member_configs(model)
 
     @staticmethod
@@ -323,7 +324,7 @@ class ModelFingerprint:
         return (
             model is self.model
             and all(table.get(k) is v for table, k, v in self._slots)
-            and [_version(t) for t in self._tensors] == self._versions
+            and [t._version for t in self._tensors] == self._versions
             and self._member_configs(model) == self._configs
         )
 
