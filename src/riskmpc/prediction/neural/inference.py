@@ -12,7 +12,13 @@ pooling and ensemble size); the model stays the source of truth and training nev
 Exact rewritings used (each is an identity in real arithmetic, and scaling by 0.5 is exact in floating
 point): the logistic gates sigma(x) = (1 + tanh(x / 2)) / 2, with the 1/2 folded into the gate weights; the
 members' input scales (features / displacement_scale, neighbour features / their scales) folded into the
-first weights; softplus(x) = logaddexp(0, x).
+first weights, their output scales into the mean head's last layer and the Cholesky shift into its biases;
+softplus(x) = logaddexp(0, x); the first recurrent step from h_0 = 0 without hidden products.
+
+Layout: at these sizes a NumPy call costs ~1 us whatever it computes, and ~2.5x more on a column slice of an
+array than on a contiguous one, so the GRU's gates [r, z] and its candidate n are separate products, the input
+parts of all steps are computed up front, time-major, and every array of the recurrence is contiguous
+(~12 calls per step for all members and obstacles).
 
 BLAS threads: OpenBLAS multiplies an (m, k) by a (k, n) matrix on one thread while m n k < 2^18 and spreads
 larger products over all cores, which for these sizes only adds waiting (with other processes on the cores a
