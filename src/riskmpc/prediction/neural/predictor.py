@@ -397,7 +397,7 @@ class NeuralPredictor:
         j = targets.size
         if j == 0:
             return Prediction.empty(horizon, float(dt))
-        chosen = [tracks[int(i)] for i in targets]
+        chosen = tracks if rows is None else [tracks[int(i)] for i in targets]
         mean = np.zeros((j, horizon, 2))
         cov = np.zeros((j, horizon, 2, 2))
         sources = [self.source] * j
