@@ -259,27 +259,28 @@ class NumpyEnsemble:
             state = np.zeros((m_count, b, h), dtype=F32)
             cell = np.zeros((m_count, b, h), dtype=F32)
             outs = np.empty((0 if last else steps, m_count, b, h), dtype=F32)
+            if self.arch == "gru":
+                (g_rz, g_n), (w_rz, w_n), b_hn, tanh = gi, rec.w_hh, rec.b_hn, np.tanh
             for t in range(steps):
                 if self.arch == "gru" and t == 0:  # h_0 = 0: no hidden products (the same numbers)
-                    rz = np.tanh(gi[0][0])
+                    rz = tanh(g_rz[0])
                     rz *= 0.5
                     rz += 0.5
-                    n = rz[..., :h] * rec.b_hn
-                    n += gi[1][0]
-                    np.tanh(n, out=n)
+                    n = rz[..., :h] * b_hn
+                    n += g_n[0]
+                    tanh(n, out=n)
                     state = n - rz[..., h:] * n
                 elif self.arch == "gru":
-                    w_rz, w_n = rec.w_hh
                     rz = state @ w_rz
-                    rz += gi[0][t]
-                    np.tanh(rz, out=rz)
+                    rz += g_rz[t]
+                    tanh(rz, out=rz)
                     rz *= 0.5
                     rz += 0.5  # [r, z]
                     n = state @ w_n
-                    n += rec.b_hn
+                    n += b_hn
                     n *= rz[..., :h]
-                    n += gi[1][t]
-                    np.tanh(n, out=n)
+                    n += g_n[t]
+                    tanh(n, out=n)
                     state = state - n
                     state *= rz[..., h:]
                     state += n  # (1 - z) n + z h
