@@ -509,6 +509,16 @@ def test_predictor_non_finite_output_falls_back() -> None:
     out = pred.predict([_track(0, 30), _track(1, 25)], 4, 0.4)
     assert out.sources == (FALLBACK_SOURCE, FALLBACK_SOURCE)
     assert np.all(np.isfinite(out.mean))
+    # a non-finite recurrent weight, as torch sees it (0 * inf = NaN at the first step from h_0 = 0)
+    for arch, value in (("gru", math.inf), ("gru", math.nan), ("lstm", math.inf)):
+        torch.manual_seed(2)
+        model = TrajectoryModel(arch, 5, 4, hidden=6).eval()
+        with torch.no_grad():
+            model.encoder.weight_hh_l0[0, 0] = value
+        hist = torch.as_tensor(np.stack([_track(0, 30).positions[-5:]]), dtype=torch.float32)
+        assert not torch.all(torch.isfinite(model.predict(hist - hist[:, -1:])[0]))
+        corrupt = NeuralPredictor(model, {"dt": 0.4}).predict([_track(0, 30)], 4, 0.4)
+        assert corrupt.sources == (FALLBACK_SOURCE,), (arch, value)
     # absurd input (a neighbour 1e25 m away): the network overflows float32, the rows fall back, no warning
     torch.manual_seed(0)
     social = NeuralPredictor(EnsembleModel([TrajectoryModel("gru", 4, 5, hidden=8, neighbours=2).eval()
@@ -623,6 +633,11 @@ def test_histories_on_the_model_grid_are_the_tracks_positions(stamp_dt: float) -
     np.testing.assert_allclose(fast.mean, general.mean, rtol=0, atol=1e-6)
     np.testing.assert_allclose(fast.cov, general.cov, rtol=1e-5, atol=1e-9)
     assert fast.sources == general.sources == ("lstm",) * 4
+    # the same tracks stamped in seconds since 1970 (stamps ~2.4e-7 s apart in float64): still the grid path
+    epoch = [Track(id=tr.id, times=tr.times + 1.7e9, positions=tr.positions) for tr in tracks]
+    on_epoch = pred._grid_histories(epoch)
+    assert on_epoch is not None
+    np.testing.assert_array_equal(on_epoch[0], grid[0])
     # one track whose last stamp differs: no shared grid
     moved = [*tracks[:3], Track(id=3, times=t[3:] + 0.01, positions=tracks[3].positions)]
     assert pred._grid_histories(moved) is None

@@ -416,7 +416,8 @@ def nearest_neighbours(
     if n == 0 or k == 0 or b == 0:
         return out, mask
     diff = cur[None, :, :] - centre[:, None, :]
-    d = np.hypot(diff[..., 0], diff[..., 1])
+    dx, dy = diff[..., 0], diff[..., 1]
+    d = np.sqrt(dx * dx + dy * dy)  # np.linalg.norm's numbers (an overflow to inf leaves the track out)
     if exclude is not None:
         rows = np.flatnonzero(exclude >= 0)
         d[rows, exclude[rows]] = np.inf

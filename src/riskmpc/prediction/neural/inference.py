@@ -13,7 +13,8 @@ Exact rewritings used (each is an identity in real arithmetic, and scaling by 0.
 point): the logistic gates sigma(x) = (1 + tanh(x / 2)) / 2, with the 1/2 folded into the gate weights; the
 members' input scales (features / displacement_scale, neighbour features / their scales) folded into the
 first weights, their output scales into the mean head's last layer and the Cholesky shift into its biases;
-softplus(x) = logaddexp(0, x); the first recurrent step from h_0 = 0 without hidden products.
+softplus(x) = logaddexp(0, x); the first recurrent step from h_0 = 0 without hidden products (when every
+hidden weight is finite: torch's 0 * inf is NaN, and a corrupt model must give non-finite rows).
 
 Layout: at these sizes a NumPy call costs ~1 us whatever it computes, and ~2.5x more on a column slice of an
 array than on a contiguous one, so the GRU's gates [r, z] and its candidate n are separate products, the input
@@ -115,12 +116,14 @@ def _f32(a: np.ndarray) -> np.ndarray:
 class _Recurrent(NamedTuple):
     """One recurrent layer of every member: input weights (M, in, .) and biases (M, 1, .), hidden weights
     (M, h, .) per block of gates ([r z], [n] for a GRU; [i f g o] for an LSTM) and the GRU's b_hn (M, 1, h)
-    (zeros for an LSTM), the logistic gates' rows halved."""
+    (an LSTM's: zeros (M, 1, 4h), unused), the logistic gates' rows halved; ``hh_finite``: every hidden weight
+    is finite (a first step from h_0 = 0 may then skip the hidden products: 0 * inf is NaN in torch)."""
 
     w_ih: list[np.ndarray]
     b_i: list[np.ndarray]
     w_hh: list[np.ndarray]
     b_hn: np.ndarray
+    hh_finite: bool
 
 
 class NumpyEnsemble:
@@ -186,6 +189,7 @@ class NumpyEnsemble:
                     b_i=[_f32(bi_s[..., c]) for c in cut],
                     w_hh=[_f32(wh_s[..., c]) for c in cut],
                     b_hn=_f32(bh_s[..., cut[-1]]),
+                    hh_finite=bool(np.all(np.isfinite(wh_s))),
                 ))
         else:
             steps = first.obs_length - 1
@@ -262,7 +266,7 @@ class NumpyEnsemble:
             if self.arch == "gru":
                 (g_rz, g_n), (w_rz, w_n), b_hn, tanh = gi, rec.w_hh, rec.b_hn, np.tanh
             for t in range(steps):
-                if self.arch == "gru" and t == 0:  # h_0 = 0: no hidden products (the same numbers)
+                if self.arch == "gru" and t == 0 and rec.hh_finite:  # h_0 = 0: no hidden products
                     rz = tanh(g_rz[0])
                     rz *= 0.5
                     rz += 0.5

@@ -200,7 +200,6 @@ class NeuralPredictor:
         self.fallback = fallback if fallback is not None else _default_fallback()
         self.min_std = float(min_std)
         self.source = model.arch
-        self._grid = self.model_dt * np.arange(-(self.obs_length - 1), 1)  # history times before the last stamp
         # the NumPy copy of the weights now, not in the first step that has histories (~10 ms inside a loop)
         self._inference_model()
 
@@ -229,20 +228,26 @@ class NeuralPredictor:
         ok = table.last[rows] - table.first[rows] >= span - _SPAN_TOL * max(1.0, span)
         full = np.flatnonzero(ok)
         if full.size:
-            out[full] = table.at(rows[full], table.last[rows[full]][:, None] + self._grid[None, :])
+            out[full] = table.at(rows[full], table.last[rows[full]][:, None] + self._offsets()[None, :])
         return out, ok
+
+    def _offsets(self) -> FloatArray:
+        """The history's times relative to its last stamp, -(h-1) dt_m .. 0."""
+        return np.arange(-(self.obs_length - 1), 1, dtype=np.float64) * self.model_dt
 
     def _grid_histories(self, tracks: Sequence[Track]) -> tuple[FloatArray, float] | None:
         """The histories (J, h, 2) of all ``tracks`` and their common last stamp when every track's last h
-        stamps are the same and lie on the model's grid (to 1e-9 dt_m): each history is then the track's last
-        h positions, as ``_histories`` finds; None otherwise (tracks too short, stamps that differ between
-        tracks or off the grid)."""
+        stamps are the same and lie on the model's grid (to 1e-9 dt_m plus the stamps' round-off): each history
+        is then the track's last h positions, as ``_histories`` finds; None otherwise (tracks too short, stamps
+        that differ between tracks or off the grid)."""
         h = self.obs_length
         if min(map(len, tracks)) < h:
             return None
         stamps = np.stack([tr.times[-h:] for tr in tracks])
         s0 = stamps[0]
-        if not (stamps == s0).all() or not (np.abs(s0 - (s0[-1] + self._grid)) <= _GRID_TOL * self.model_dt).all():
+        # the tolerance also covers the round-off of large stamps (seconds since 1970: ~2.4e-7 s apart)
+        tol = _GRID_TOL * self.model_dt + 8.0 * np.finfo(float).eps * abs(float(s0[-1]))
+        if not (stamps == s0).all() or not (np.abs(s0 - (s0[-1] + self._offsets())) <= tol).all():
             return None
         return np.stack([tr.positions[-h:] for tr in tracks]), float(s0[-1])
 
