@@ -28,6 +28,7 @@ state decoded by two two-layer heads, one for the means and one for the Cholesky
 from __future__ import annotations
 
 import math
+import operator
 from typing import Any
 
 import torch
@@ -292,6 +293,14 @@ def _members(model: AnyModel) -> list[nn.Module]:
     return list(model.members) if isinstance(model, EnsembleModel) else [model]
 
 
+_VERSION = operator.attrgetter("_version")
+
+
+def _view(t: Tensor) -> Any:
+    """A NumPy view of a CPU tensor's memory (None for a tensor elsewhere: read it with ``item``)."""
+    return t.detach().numpy() if t.device.type == "cpu" else None
+
+
 def _version(t: Tensor) -> int:
     try:
         return int(t._version)
@@ -302,30 +311,41 @@ def _version(t: Tensor) -> int:
 class ModelFingerprint:
     """What a copy of ``model``'s weights depends on: the model object, every submodule, parameter and buffer
     object in its place, each tensor's in-place version counter (advanced by ``load_state_dict``, optimiser
-    steps and any in-place edit) and each member's constructor arguments (``config()``: the scales).
-    ``matches(model)`` is True while none of these changed; it costs microseconds."""
+    steps and any in-place edit) and each member's constructor arguments (``config()``: the scales, the scale
+    buffer read through a NumPy view of its memory, so that an edit behind the version counter, ``.data``,
+    shows too). ``matches(model)`` is True while none of these changed. It runs in every prediction, so it
+    avoids torch calls where it can (one cold torch call costs several microseconds inside a planning loop)."""
 
     def __init__(self, model: AnyModel) -> None:
         self.model = model
-        self._slots: list[tuple[dict[str, Any], str, Any]] = []
+        slots: list[tuple[dict[str, Any], str, Any]] = []
         for mod in model.modules():
             for table in (mod._modules, mod._parameters, mod._buffers):
-                self._slots.extend((table, k, v) for k, v in table.items())
+                slots.extend((table, k, v) for k, v in table.items())
+        self._tables = tuple(t for t, _, _ in slots)
+        self._keys = tuple(k for _, k, _ in slots)
+        self._values = tuple(v for _, _, v in slots)
         # an inference tensor (made under torch.inference_mode) has no version counter: its slot is checked
-        self._tensors = [v for _, _, v in self._slots if isinstance(v, Tensor) and _version(v) >= 0]
-        self._versions = [t._version for t in self._tensors]
-        self._configs = self._member_configs(model)
+        self._tensors = tuple(v for v in self._values if isinstance(v, Tensor) and _version(v) >= 0)
+        self._versions = list(map(_VERSION, self._tensors))
+        self._members = [m for m in _members(model) if isinstance(m, TrajectoryModel)]
+        self._scales = [_view(m.displacement_scale) for m in self._members]
+        self._ptrs = [m.displacement_scale.data_ptr() for m in self._members]
+        self._configs = self._member_configs()
 
-    @staticmethod
-    def _member_configs(model: AnyModel) -> list[Any]:
-        return [m.config() if isinstance(m, TrajectoryModel) else None for m in _members(model)]
+    def _member_configs(self) -> list[tuple[Any, ...]]:
+        """``config()`` of every member, the scale read from its view."""
+        return [(m.arch, m.obs_length, m.pred_length, m.hidden, m.layers, m.cv_residual, m.neighbours,
+                 m.neighbour_scale, float(m.displacement_scale.item() if v is None else v))
+                for m, v in zip(self._members, self._scales, strict=True)]
 
     def matches(self, model: AnyModel) -> bool:
         return (
             model is self.model
-            and all(table.get(k) is v for table, k, v in self._slots)
-            and [t._version for t in self._tensors] == self._versions
-            and self._member_configs(model) == self._configs
+            and all(map(operator.is_, map(dict.get, self._tables, self._keys), self._values))
+            and list(map(_VERSION, self._tensors)) == self._versions
+            and [m.displacement_scale.data_ptr() for m in self._members] == self._ptrs
+            and self._member_configs() == self._configs
         )
 
 
