@@ -502,6 +502,31 @@ def test_predictor_mixed_track_lengths_and_fallback() -> None:
     assert pred.predict([], 5, 0.1).mean.shape == (0, 5, 2)
 
 
+def test_predictor_replaces_only_the_non_finite_rows() -> None:
+    """A network output that is non-finite in one row (or not positive definite in another) sends just those
+    rows to the fallback; the other rows are the network's prediction, unchanged."""
+    pred = _predictor()
+    tracks = [_track(0, 30), _track(1, 25), _track(2, 28, v=(0.3, 0.8)), _track(3, 26)]
+    clean = pred.predict(tracks, 4, 0.4)
+    network = pred._network
+
+    def broken(hist: np.ndarray, nb: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        offsets, covs = network(hist, nb, mask)
+        offsets, covs = offsets.copy(), covs.copy()
+        offsets[1, 2, 0] = math.nan
+        covs[3, 0] = [[1.0, 2.0], [2.0, 1.0]]  # symmetric, not positive definite
+        return offsets, covs
+
+    pred._network = broken  # type: ignore[method-assign]
+    out = pred.predict(tracks, 4, 0.4)
+    assert out.sources == ("lstm", FALLBACK_SOURCE, "lstm", FALLBACK_SOURCE)
+    for i in (0, 2):
+        np.testing.assert_array_equal(out.mean[i], clean.mean[i])
+        np.testing.assert_array_equal(out.cov[i], clean.cov[i])
+    fallback = pred.fallback.predict([tracks[1], tracks[3]], 4, 0.4)
+    np.testing.assert_allclose(out.mean[[1, 3]], fallback.mean)
+
+
 def test_predictor_non_finite_output_falls_back() -> None:
     pred = _predictor()
     with torch.no_grad():

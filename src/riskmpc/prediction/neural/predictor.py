@@ -421,7 +421,7 @@ class NeuralPredictor:
             if use.size:
                 nb, nb_mask = self._neighbours(table, targets[use], hist[use] if rows is None else None)
         if use.size:
-            offsets, covs = self._network(hist[use], nb, nb_mask)
+            offsets, covs = self._network(hist if use.size == j else hist[use], nb, nb_mask)
             # finite rows (a NaN or an infinity anywhere makes the row's sum non-finite), positive definite at
             # every step (the Cholesky form guarantees it up to round-off); a row whose sum or determinant
             # overflows (absurd inputs) fails the check and is predicted by the fallback
@@ -431,12 +431,16 @@ class NeuralPredictor:
                                      + np.add.reduce(covs.reshape(b, -1), axis=1))
                 det = covs[..., 0, 0] * covs[..., 1, 1] - covs[..., 0, 1] * covs[..., 1, 0]
                 finite &= np.logical_and.reduce((covs[..., 0, 0] > 0) & (det > 0), axis=1)
-            ok[use[~finite]] = False
-            good = use[finite]
+            if finite.all():  # the common case: no row to move to the fallback, no selection to copy
+                good = use
+            else:
+                ok[use[~finite]] = False
+                good = use[finite]
+                offsets, covs = offsets[finite], covs[finite]
             if good.size:
                 start = np.zeros(good.size) if now is None else float(now) - t_last[good]
                 tau = start[:, None] + dt * np.arange(1, horizon + 1)[None, :]
-                m, c = self._map_times(offsets[finite], covs[finite], tau)
+                m, c = self._map_times(offsets, covs, tau)
                 mean[good] = last_pos[good][:, None, :] + m
                 cov[good] = c
         fb = np.flatnonzero(~ok)
