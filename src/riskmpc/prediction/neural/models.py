@@ -329,22 +329,24 @@ class ModelFingerprint:
         self._tensors = tuple(v for v in self._values if isinstance(v, Tensor) and _version(v) >= 0)
         self._versions = list(map(_VERSION, self._tensors))
         self._members = [m for m in _members(model) if isinstance(m, TrajectoryModel)]
-        self._scales = [_view(m.displacement_scale) for m in self._members]
-        self._ptrs = [m.displacement_scale.data_ptr() for m in self._members]
+        # the scale buffers themselves (their slots are checked above: the same objects while ``matches``)
+        self._scale_buffers = [m.displacement_scale for m in self._members]
+        self._scales = [_view(t) for t in self._scale_buffers]
+        self._ptrs = [t.data_ptr() for t in self._scale_buffers]
         self._configs = self._member_configs()
 
     def _member_configs(self) -> list[tuple[Any, ...]]:
         """``config()`` of every member, the scale read from its view."""
         return [(m.arch, m.obs_length, m.pred_length, m.hidden, m.layers, m.cv_residual, m.neighbours,
-                 m.neighbour_scale, float(m.displacement_scale.item() if v is None else v))
-                for m, v in zip(self._members, self._scales, strict=True)]
+                 m.neighbour_scale, float(t.item() if v is None else v))
+                for m, t, v in zip(self._members, self._scale_buffers, self._scales, strict=True)]
 
     def matches(self, model: AnyModel) -> bool:
         return (
             model is self.model
             and all(map(operator.is_, map(dict.get, self._tables, self._keys), self._values))
             and list(map(_VERSION, self._tensors)) == self._versions
-            and [m.displacement_scale.data_ptr() for m in self._members] == self._ptrs
+            and [t.data_ptr() for t in self._scale_buffers] == self._ptrs
             and self._member_configs() == self._configs
         )
 
