@@ -136,6 +136,22 @@ def test_equals_textbook_kalman_through_A_o():
         np.testing.assert_allclose(pred.cov[0], cov, rtol=1e-9, atol=1e-12)
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 25), st.integers(0, 10_000), st.floats(0.05, 3.0), st.floats(0.01, 0.5), st.floats(0.1, 3.0))
+def test_filter_weights_equal_textbook_kalman_for_any_gaps(n, seed, q, r_std, s0):
+    """The filter as linear weights on the observations (``_weights``: gains forward, weights accumulated
+    backwards) equals the textbook 4-state filter for irregular gaps, any noise levels and history lengths."""
+    rng = np.random.default_rng(seed)
+    times = np.cumsum(rng.uniform(0.01, 1.0, n)) + rng.uniform(0.0, 100.0)
+    tr = Track(id=0, times=times, positions=np.cumsum(rng.normal(0, 0.3, (n, 2)), axis=0))
+    now = float(times[-1]) + 0.1
+    pred = ConstantVelocityPredictor(accel_noise=q, position_noise=r_std, initial_speed_std=s0, max_history=25)
+    out = pred.predict([tr], 6, 0.15, now=now)
+    mean, cov = _reference_kalman(tr, 6, 0.15, now, q=q, r=r_std**2, s0=s0)
+    np.testing.assert_allclose(out.mean[0], mean, rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose(out.cov[0], cov, rtol=1e-8, atol=1e-12)
+
+
 @settings(max_examples=30, deadline=None)
 @given(st.integers(0, 10_000), st.integers(1, 6), st.integers(1, 30))
 def test_tracks_filtered_together_equal_each_filtered_alone(seed, tracks, n):

@@ -98,24 +98,34 @@ class ConstantVelocityPredictor:
         covariance (a, b, c) (the gains depend on the time gaps only, so tracks observed at the same time
         stamps share them). Each step predicts with F = [[1, h], [0, 1]], Q = q [[h^3/3, h^2/2], [h^2/2, h]]
         and updates with the observed position (H = [1, 0]) in the Joseph-equivalent symmetric 2x2 form; the
-        prior is the first position (variance r) at rest (variance initial_speed_std^2)."""
+        prior is the first position (variance r) at rest (variance initial_speed_std^2). O(n): the gains
+        forward, then the weights backwards through the products of (I - K H) F (scalar arithmetic: at these
+        sizes NumPy's per-call cost would dominate)."""
         n = times.size
         r = self.position_noise**2
         q = self.accel_noise
-        wp = [0.0] * n
-        wv = [0.0] * n
-        wp[0] = 1.0
         a, b, c = r, 0.0, self.initial_speed_std**2
-        for k in range(1, n):
-            h = float(times[k] - times[k - 1])
-            pred = [wp[i] + h * wv[i] for i in range(k)]  # p + h v (weights on z_0..z_{k-1})
+        gains: list[tuple[float, float, float]] = []  # (h, ka, kb) of steps 1 .. n-1
+        for h in np.diff(times).tolist():
             a, b, c = a + 2 * h * b + h * h * c + q * h**3 / 3, b + h * c + q * h * h / 2, c + q * h
             s_ = a + r
             ka, kb = a / s_, b / s_
-            # innov = z_k - pred; p = pred + ka innov; v = v + kb innov
-            wp = [pred[i] - ka * pred[i] for i in range(k)] + [ka] + [0.0] * (n - k - 1)
-            wv = [wv[i] - kb * pred[i] for i in range(k)] + [kb] + [0.0] * (n - k - 1)
+            gains.append((h, ka, kb))
             a, b, c = (1 - ka) * a, (1 - ka) * b, c - kb * b
+        # x_k = A_k x_{k-1} + K_k z_k with A_k = (I - K_k H) F_k, x_0 = (z_0, 0): the weight of z_k in x_{n-1}
+        # is A_{n-1} ... A_{k+1} K_k, accumulated backwards in O(n) (M = the product so far, 2x2)
+        m00, m01, m10, m11 = 1.0, 0.0, 0.0, 1.0
+        wp = [0.0] * n
+        wv = [0.0] * n
+        for k in range(n - 1, 0, -1):
+            h, ka, kb = gains[k - 1]
+            wp[k] = m00 * ka + m01 * kb
+            wv[k] = m10 * ka + m11 * kb
+            # M <- M A_k, A_k = [[1 - ka, (1 - ka) h], [-kb, 1 - kb h]]
+            a00, a01, a10, a11 = 1 - ka, (1 - ka) * h, -kb, 1 - kb * h
+            m00, m01, m10, m11 = (m00 * a00 + m01 * a10, m00 * a01 + m01 * a11,
+                                  m10 * a00 + m11 * a10, m10 * a01 + m11 * a11)
+        wp[0], wv[0] = m00, m10
         return np.array(wp), np.array(wv), (a, b, c)
 
     def predict(self, tracks: Sequence[Track], horizon: int, dt: float, now: float | None = None) -> Prediction:
