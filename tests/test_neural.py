@@ -251,9 +251,30 @@ def test_predictor_follows_weights_changed_after_construction() -> None:
     check("scale attribute")
     pred.model.members[0] = TrajectoryModel("gru", 5, 4, hidden=8, neighbours=2).eval()
     check("member replaced")
+    extra = TrajectoryModel("gru", 5, 4, hidden=8, neighbours=2).eval()
+    with torch.no_grad():
+        extra.head[-1].bias.add_(1.0)
+    pred.model.members.append(extra)
+    check("member appended")
+    del pred.model.members[0]
+    check("member removed")
     pred.model = TrajectoryModel("gru", 5, 4, hidden=8, neighbours=2).eval()
     check("model replaced")
     assert not np.allclose(seen, pred.predict(tr, 4, 0.4).mean)
+
+
+def test_predictor_of_a_model_without_a_numpy_view() -> None:
+    """Scale buffers that torch will not show to NumPy (bfloat16, a negative bit) are read with item()."""
+    torch.manual_seed(4)
+    model = TrajectoryModel("gru", 5, 4, hidden=8).eval().to(torch.bfloat16)
+    out = NeuralPredictor(model, {"dt": 0.4}).predict([_track(0, 30)], 3, 0.4)
+    assert np.all(np.isfinite(out.mean))
+    odd = TrajectoryModel("gru", 5, 4, hidden=8).eval()
+    odd.displacement_scale = torch.tensor(1 - 0.5j).conj().imag  # 0.5 with torch's negative bit set
+    pred = NeuralPredictor(odd, {"dt": 0.4})
+    first = pred.predict([_track(0, 30)], 3, 0.4).mean
+    odd.displacement_scale = torch.tensor(0.25)
+    assert not np.allclose(pred.predict([_track(0, 30)], 3, 0.4).mean, first)
 
 
 def test_predictor_of_a_model_made_in_inference_mode() -> None:

@@ -297,8 +297,14 @@ _VERSION = operator.attrgetter("_version")
 
 
 def _view(t: Tensor) -> Any:
-    """A NumPy view of a CPU tensor's memory (None for a tensor elsewhere: read it with ``item``)."""
-    return t.detach().numpy() if t.device.type == "cpu" else None
+    """A NumPy view of a CPU tensor's memory; None where torch gives none (another device, bfloat16, a
+    negative or conjugate bit): read that tensor with ``item``."""
+    if t.device.type != "cpu":
+        return None
+    try:
+        return t.detach().numpy()
+    except (TypeError, RuntimeError):
+        return None
 
 
 def _version(t: Tensor) -> int:
@@ -323,6 +329,9 @@ class ModelFingerprint:
             for table in (mod._modules, mod._parameters, mod._buffers):
                 slots.extend((table, k, v) for k, v in table.items())
         self._tables = tuple(t for t, _, _ in slots)
+        # every table once, with its size: an entry added anywhere (a member appended, a parameter registered)
+        self._distinct = tuple({id(t): t for t in self._tables}.values())
+        self._sizes = list(map(len, self._distinct))
         self._keys = tuple(k for _, k, _ in slots)
         self._values = tuple(v for _, _, v in slots)
         # an inference tensor (made under torch.inference_mode) has no version counter: its slot is checked
@@ -344,6 +353,7 @@ class ModelFingerprint:
     def matches(self, model: AnyModel) -> bool:
         return (
             model is self.model
+            and list(map(len, self._distinct)) == self._sizes
             and all(map(operator.is_, map(dict.get, self._tables, self._keys), self._values))
             and list(map(_VERSION, self._tensors)) == self._versions
             and [t.data_ptr() for t in self._scale_buffers] == self._ptrs
