@@ -251,14 +251,18 @@ class NeuralPredictor:
             return None
         return np.array([tr.positions[-h:] for tr in tracks]), float(s0[-1])
 
-    def _grid_neighbours(self, hist: FloatArray) -> tuple[FloatArray, np.ndarray]:
-        """``_neighbours`` of tracks whose histories ``hist`` (J, h, 2) are on a shared grid
-        (``_grid_histories``): the candidates' positions at t and t - dt_m are the histories' last two points."""
+    def _history_neighbours(self, hist: FloatArray, centre: FloatArray | None = None,
+                            late: np.ndarray | None = None) -> tuple[FloatArray, np.ndarray]:
+        """``_neighbours`` of tracks whose histories ``hist`` (J, h, 2) all end at the same stamp t (every
+        track a row): the candidates' positions at t and t - dt_m are the histories' last two points, the last
+        one twice for the tracks in ``late`` (starting after t - dt_m); ``centre``: the rows' positions at t
+        (default: the histories' last points)."""
         k, rows = self.model.neighbours, hist.shape[0]
         if k == 0 or rows < 2:
             return np.zeros((rows, k, 2, 2)), np.zeros((rows, k), dtype=bool)
         cur = hist[:, -1]
-        return nearest_neighbours(cur, cur, hist[:, -2], k, np.arange(rows))
+        prev = hist[:, -2] if late is None else np.where(late[:, None], cur, hist[:, -2])
+        return nearest_neighbours(cur if centre is None else centre, cur, prev, k, np.arange(rows))
 
     def neighbour_inputs(self, tracks: Sequence[Track], rows: np.ndarray) -> tuple[FloatArray, np.ndarray]:
         """Neighbours (len(rows), K, 2, 2) = positions [t - dt_m, t] of the K nearest other tracks at each
@@ -276,13 +280,8 @@ class NeuralPredictor:
             return out, mask
         dtm = self.model_dt
         firsts, lasts = table.first, table.last
-        if hist is not None and table.uniform and rows.size == lasts.size:
-            # every track is a row with a history ending at the same stamp t: the candidates' positions at t
-            # and t - dt_m are the histories' last two points
-            late = firsts - _SPAN_TOL > lasts - dtm
-            cur = hist[:, -1]
-            prev = np.where(late[:, None], cur, hist[:, -2])
-            return nearest_neighbours(table.last_position, cur, prev, k, np.arange(rows.size))
+        if hist is not None and table.uniform and rows.size == lasts.size:  # every track a row, one last stamp
+            return self._history_neighbours(hist, table.last_position, firsts - _SPAN_TOL > lasts - dtm)
         t_rows = np.round(lasts[rows], 9)
         if np.all(t_rows == t_rows[0]):  # one sensor: every row's last stamp is the same
             uniq, inverse = t_rows[:1], np.zeros(rows.size, dtype=np.int64)
@@ -412,7 +411,7 @@ class NeuralPredictor:
             ok = np.ones(j, dtype=bool)
             use = targets
             t_last, last_pos = np.full(j, t_end), hist[:, -1]
-            nb, nb_mask = self._grid_neighbours(hist)
+            nb, nb_mask = self._history_neighbours(hist)
         else:
             table = _TrackTable(tracks)
             hist, ok = self._histories(table, targets)
