@@ -45,6 +45,7 @@ from riskmpc.prediction.neural.models import (
     AnyModel,
     TrajectoryModel,
     _members,
+    _trajectory_members,
 )
 
 __all__ = ["NumpyEnsemble"]
@@ -79,10 +80,6 @@ def _blas_one_thread() -> Iterator[None]:
             if _limit_depth == 0:
                 _limiter.restore_original_limits()
                 _limiter = None
-
-
-def _trajectory_members(model: AnyModel) -> list[TrajectoryModel]:
-    return [m for m in _members(model) if isinstance(m, TrajectoryModel)]
 
 
 def _layers(module: torch.nn.Module | None) -> list[torch.nn.Module]:
@@ -254,14 +251,13 @@ class NumpyEnsemble:
             return x
         # time-major rows (t, b): every member reads the same features
         seq: np.ndarray = feats.transpose(1, 0, 2).reshape(1, steps * b, _FEATURES)
-        state = np.zeros((m_count, b, h), dtype=F32)
         for layer, rec in enumerate(self._rnn):
             last = layer == len(self._rnn) - 1  # its outputs are only the final state
             # input parts of the gates, (T, M, B, .) contiguous per step
             gi = [np.ascontiguousarray((seq @ w + bias).reshape(m_count, steps, b, w.shape[2]).transpose(1, 0, 2, 3))
                   for w, bias in zip(rec.w_ih, rec.b_i, strict=True)]
             state = np.zeros((m_count, b, h), dtype=F32)
-            cell = np.zeros((m_count, b, h), dtype=F32)
+            cell = np.zeros((m_count, b, h), dtype=F32) if self.arch == "lstm" else state  # the GRU has none
             outs = np.empty((0 if last else steps, m_count, b, h), dtype=F32)
             if self.arch == "gru":
                 (g_rz, g_n), (w_rz, w_n), b_hn, tanh = gi, rec.w_hh, rec.b_hn, np.tanh

@@ -293,6 +293,10 @@ def _members(model: AnyModel) -> list[nn.Module]:
     return list(model.members) if isinstance(model, EnsembleModel) else [model]
 
 
+def _trajectory_members(model: AnyModel) -> list[TrajectoryModel]:
+    return [m for m in _members(model) if isinstance(m, TrajectoryModel)]
+
+
 _VERSION = operator.attrgetter("_version")
 
 
@@ -337,7 +341,7 @@ class ModelFingerprint:
         # an inference tensor (made under torch.inference_mode) has no version counter: its slot is checked
         self._tensors = tuple(v for v in self._values if isinstance(v, Tensor) and _version(v) >= 0)
         self._versions = list(map(_VERSION, self._tensors))
-        self._members = [m for m in _members(model) if isinstance(m, TrajectoryModel)]
+        self._members = _trajectory_members(model)
         # the scale buffers themselves (their slots are checked above: the same objects while ``matches``)
         self._scale_buffers = [m.displacement_scale for m in self._members]
         self._scales = [_view(t) for t in self._scale_buffers]
