@@ -350,11 +350,12 @@ def summarize(result: dict[str, Any]) -> dict[str, Any]:
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for c in cases:
         groups.setdefault((c["solver"], c["predictor"]), []).append(c)
-    growth = []
+
     def p50(c: dict[str, Any], part: str) -> float:
         v = (c.get(part) or {}).get("p50")
         return float(v) if v is not None else math.nan
 
+    growth = []
     for (solver, predictor), group in groups.items():
         # the ratio starts from the smallest count above zero; the slope uses every count with a finite total
         group = sorted((c for c in group if c["obstacles"] >= 1 and math.isfinite(p50(c, "total_ms"))),
