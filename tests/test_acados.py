@@ -84,6 +84,56 @@ def test_ocp_stages_sum_to_the_nlp(constraint, seed):
         assert np.all(g_nlp[a:b][~used[k]] > 50.0) and np.all((rows[~used[k]] > 50.0) & (rows[~used[k]] < 1e3))
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rti_map_patches_build_the_same_qp(seed):
+    """The RTI OCP's map term reads a 2 x 2 patch of the table chosen by the stage's linearisation point
+    (``local_map``): there its stage costs, their gradients and Hessians in (x, u) equal those of the whole
+    table, so one real-time iteration builds the same QP, also for points on the window's edge, outside it
+    (linear extrapolation of the edge cell) and on node lines; a point in another cell than its patch's sees
+    a different function (the patch is not the table)."""
+    cfg = planner_config({"risk": {"constraint": "chance"}})
+    cfg, data = problem(cfg, obstacles=3, static=2, seed=seed)
+    solver = IpoptSolver(cfg)
+    p, lay = solver.parameters(data, cold_guess(data, cfg))
+    full = ocp_expressions(cfg, lay, solver.window)
+    local = ocp_expressions(cfg, lay, solver.window, local_map=True)
+    assert local.p.shape[0] < full.p.shape[0] - 3000
+    h, nodes = solver.window.h, lay.nodes
+    wx0, wy0 = p[-nodes * nodes - 2 :][:2]
+    rng = np.random.default_rng(seed)
+    n, ns = lay.n, lay.ns
+    xs = rng.normal(size=(n + 1, 7 + ns))
+    us = rng.normal(size=(n, 2 + ns))
+    xs[:, :2] = data.x0[:2] + rng.uniform(-1.2, 1.2, (n + 1, 2))
+    xs[1, :2] = wx0 + h * np.array([3.0, 7.0])  # on a node
+    xs[2, :2] = wx0 + h * (nodes - 1) + 0.01, wy0 + 0.3  # right of the window: the edge cell, extrapolated
+    xs[3, :2] = wx0 - 0.2, wy0 - 0.2  # below left of it
+    xs[4, :2] = wx0 + h * (nodes - 1), wy0 + h * 10.5  # on the window's last node line
+    stages_full = stage_parameters(p, lay, data.x0)
+    stages_local = stage_parameters(p, lay, data.x0, xs[:, :2], h)
+    assert stages_local.shape == (n + 1, local.p.shape[0])
+    xu = ca.vertcat(full.x, full.u)
+
+    def derivatives(e, cost):
+        c = ca.substitute(cost, ca.vertcat(e.x, e.u, e.p), ca.vertcat(full.x, full.u, e.p))
+        hess, grad = ca.hessian(c, xu)
+        return ca.Function("d", [full.x, full.u, e.p], [c, grad, hess])
+
+    for k in range(1, n + 1):
+        cost_f, cost_l = (full.cost, local.cost) if k < n else (full.cost_e, local.cost_e)
+        u = us[min(k, n - 1)]
+        ref = derivatives(full, cost_f)(xs[k], u, stages_full[k])
+        got = derivatives(local, cost_l)(xs[k], u, stages_local[k])
+        for a, b in zip(ref, got, strict=True):
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-9, atol=1e-9, err_msg=f"stage {k}")
+    # the patch of stage 5 read at a point two cells away: not the table's value there (the patches are real)
+    far = xs[5].copy()
+    far[:2] += 2.5 * h
+    wrong = float(ca.Function("c", [local.x, local.u, local.p], [local.cost])(far, us[5], stages_local[5]))
+    right = float(ca.Function("c", [full.x, full.u, full.p], [full.cost])(far, us[5], stages_full[5]))
+    assert abs(wrong - right) > 1e-9
+
+
 def test_missing_acados_names_the_fix(tmp_path, monkeypatch):
     from riskmpc.planning import acados
 

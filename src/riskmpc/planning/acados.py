@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import dataclasses
 import fcntl
 import hashlib
 import io
@@ -228,8 +229,15 @@ class OcpExpressions:
     safety: Any
 
 
-def ocp_expressions(cfg: PlannerConfig, lay: _Layout, window: Any) -> OcpExpressions:
-    """The stage NLP of ``lay`` (IPOPT layout) rewritten stage by stage, from the NLP's own term builders."""
+def ocp_expressions(cfg: PlannerConfig, lay: _Layout, window: Any, local_map: bool = False) -> OcpExpressions:
+    """The stage NLP of ``lay`` (IPOPT layout) rewritten stage by stage, from the NLP's own term builders.
+
+    ``local_map``: the map term reads a patch of the window's table, the 2 x 2 nodes of the window cell that
+    holds the stage's linearisation point (``stage_parameters`` with ``positions``), instead of the whole
+    table. The bilinear interpolant is the same there (value, gradient and Hessian), so a real-time iteration,
+    which evaluates the stage functions at the linearisation point only, builds the same QP; the parameters
+    shrink from ~3400 to ~150 doubles per stage, which acados copies into each of the 9 functions of every
+    stage at every step. Not for SQP, whose later iterates leave the patch."""
     r = cfg.risk
     ns = lay.ns
     x = ca.SX.sym("x", 7 + ns)
@@ -238,9 +246,11 @@ def ocp_expressions(cfg: PlannerConfig, lay: _Layout, window: Any) -> OcpExpress
     risk_col = ca.SX.sym("risk", 5 * lay.jc)
     cons_col = ca.SX.sym("cons", _CONS * lay.kc * (1 if ns else 0))
     wpos = ca.SX.sym("wpos", 2)
-    table = ca.SX.sym("table", lay.nodes * lay.nodes)
+    table = ca.SX.sym("table", 4 if local_map else lay.nodes * lay.nodes)
     p = ca.vertcat(goal, risk_col, cons_col, wpos, table)
     funs = _step_functions(cfg, lay, window)
+    if local_map:
+        funs = dataclasses.replace(funs, interp=ca.interpolant("map_patch", "linear", [[0.0, window.h]] * 2))
     nxt = _model_step(cfg, x, u) + ([u[2], u[3]] if ns else [])
     control, smooth = _control_terms(cfg, x, u)
     tracking, terminal, risk, map_term = _state_terms(cfg, funs, x, goal, risk_col, wpos, table)
@@ -255,18 +265,41 @@ def ocp_expressions(cfg: PlannerConfig, lay: _Layout, window: Any) -> OcpExpress
                           safety)
 
 
-def stage_parameters(p: FloatArray, lay: _Layout, x0: FloatArray) -> FloatArray:
+def stage_parameters(p: FloatArray, lay: _Layout, x0: FloatArray, positions: FloatArray | None = None,
+                     h: float | None = None) -> FloatArray:
     """The OCP's per-stage parameters (N+1, np) cut from the NLP's parameter vector [goal, risk (N, 5 jc),
     cons (N, _CONS kc), wpos, table]: stage k >= 1 gets the columns of step k (index k - 1), stage 0 those of
     step 1 (its state terms are constant and not in the cost). Unused constraint slots, at solvers._FAR (1 km
     from the origin) in the NLP, move 100 m from the robot x0: still inactive, and within the finite upper
-    bound the QP needs (_H_BIG)."""
+    bound the QP needs (_H_BIG).
+
+    With ``positions`` (N+1, 2), the linearisation points of the stages (m), and ``h`` the window's node
+    spacing (m), the OCP of ``ocp_expressions(..., local_map=True)``: stage k's [wpos, table] is its patch,
+    the lower-left node of the window cell that holds position k and the table at that cell's 2 x 2 nodes
+    [(ix, iy), (ix + 1, iy), (ix, iy + 1), (ix + 1, iy + 1)] (a position outside the window takes the edge
+    cell, which the interpolant extrapolates, as the whole table's does)."""
     n = lay.n
     nr, ncons = 5 * lay.jc, _CONS * lay.kc * (1 if lay.ns else 0)
     risk = p[3 : 3 + n * nr].reshape(n, nr)
     cons = p[3 + n * nr : 3 + n * nr + n * ncons].reshape(n, ncons)
     rest = p[3 + n * (nr + ncons) :]
-    out = np.empty((n + 1, p.size - n * (nr + ncons) + nr + ncons))
+    if positions is not None:
+        if h is None:
+            raise ValueError("stage_parameters needs the window's node spacing h with positions")
+        nodes = lay.nodes
+        wx0, wy0 = float(rest[0]), float(rest[1])
+        table = rest[2:].reshape(nodes, nodes)
+        pos = np.asarray(positions, dtype=float)
+        ix = np.clip(np.floor((pos[:, 0] - wx0) / h), 0, nodes - 2).astype(np.intp)
+        iy = np.clip(np.floor((pos[:, 1] - wy0) / h), 0, nodes - 2).astype(np.intp)
+        rest = np.empty((n + 1, 6))
+        rest[:, 0] = wx0 + ix * h
+        rest[:, 1] = wy0 + iy * h
+        rest[:, 2] = table[iy, ix]
+        rest[:, 3] = table[iy, ix + 1]
+        rest[:, 4] = table[iy + 1, ix]
+        rest[:, 5] = table[iy + 1, ix + 1]
+    out = np.empty((n + 1, 3 + nr + ncons + rest.shape[-1]))
     out[:, 0:3] = p[0:3]
     out[1:, 3 : 3 + nr] = risk
     out[0, 3 : 3 + nr] = risk[0]
@@ -275,7 +308,7 @@ def stage_parameters(p: FloatArray, lay: _Layout, x0: FloatArray) -> FloatArray:
     c[..., 0] = np.where(unused, x0[0] + 100.0, c[..., 0])
     c[..., 1] = np.where(unused, x0[1], c[..., 1])
     out[:, 3 + nr : 3 + nr + ncons] = c.reshape(n + 1, ncons)
-    out[:, 3 + nr + ncons :] = rest[None, :]
+    out[:, 3 + nr + ncons :] = rest
     return out
 
 
@@ -305,6 +338,8 @@ class _Ocp:
         if not lay.slack_states:
             raise ValueError("the acados OCP needs the uniform layout (slack_states)")
         self.cfg, self.lay, self.mode = cfg, lay, mode
+        # RTI linearises once per step: its map term reads each stage's 2 x 2 patch of the table (``set_params``)
+        self.local_map, self.h = mode == "rti", float(window.h)
         n, ns = lay.n, lay.ns
         self.nx, self.nu = 7 + ns, 2 + ns
         ocp, self.np_stage = self._ocp(cfg, lay, window, mode)
@@ -400,7 +435,7 @@ class _Ocp:
         n, ns = lay.n, lay.ns
         nx, nu = 7 + ns, 2 + ns
         tw, dt = cfg.tau_w, cfg.dt
-        e = ocp_expressions(cfg, lay, window)
+        e = ocp_expressions(cfg, lay, window, local_map=mode == "rti")
         x, u, p = e.x, e.u, e.p
         model = template.AcadosModel()
         model.name = "riskmpc"
@@ -472,9 +507,10 @@ class _Ocp:
         return h.hexdigest()[:24]
 
     # ------------------------------------------------------------------ numbers
-    def set_params(self, p: FloatArray, x0: FloatArray) -> None:
-        """The per-stage parameters (``stage_parameters``) into the solver."""
-        self.p[:] = stage_parameters(p, self.lay, x0)
+    def set_params(self, p: FloatArray, x0: FloatArray, positions: FloatArray) -> None:
+        """The per-stage parameters (``stage_parameters``) into the solver; ``positions`` (N+1, 2): the stages'
+        linearisation points, which choose the map patches of an RTI OCP (``local_map``)."""
+        self.p[:] = stage_parameters(p, self.lay, x0, positions if self.local_map else None, self.h)
         cap = self.solver.capsule
         for k in range(self.lay.n + 1):
             self._params(cap, k, self._p_ptr[k], self.np_stage)
@@ -642,7 +678,6 @@ class AcadosSolver(_GradientSolver):
         library_ms = 0.0
         ocp = self._get_ocp(lay)
         t_build = time.perf_counter() - t_build
-        ocp.set_params(p, data.x0)
         guard = cfg.solver.acados_guard
         states, controls = guess.states, guess.controls
         iters, code, status = 0, 0, "not run"
@@ -655,6 +690,8 @@ class AcadosSolver(_GradientSolver):
         # the exact cost, as a time-limited solve does.
         for attempt in range(1 + cfg.solver.acados_extra_iterations):
             xs, us = self._iterate(ocp, lay, data, states, controls)
+            if attempt == 0 or ocp.local_map:  # the map patches follow the linearisation point
+                ocp.set_params(p, data.x0, xs[:, :2])
             ocp.set_iterate(xs, us)
             if attempt == 0:  # a shifted previous solution carries (empty) multipliers: acados keeps the real ones
                 ocp.shift_multipliers(warm=guess.lam_g is not None, shift=cfg.solver.acados_shift_multipliers)
