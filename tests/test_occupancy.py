@@ -162,3 +162,70 @@ def test_occupancy_rejects_bad_input() -> None:
         OccupancyGridMap(GridConfig(prior=0.99, l_max=2.0))
     with pytest.raises(ValueError, match="grid"):
         OccupancyGridMap.from_grid(np.zeros((3, 3)))  # type: ignore[arg-type]
+
+
+def _reference_update(m: OccupancyGridMap, s: RangeScan, l: np.ndarray) -> np.ndarray:
+    """Eq. (15) beam by beam and sample by sample, as the docstring of ``update`` states it (independent of
+    its vectorisation): free = the cells of the samples j res / 2 < reading along each beam, hit = the cell of
+    a reading below max_range, hit winning, cells outside the grid ignored, each cell updated once."""
+    ny, nx = m.shape
+    res, (ox, oy) = m.resolution, m.origin
+    x, y, heading = (float(v) for v in s.pose)
+    free: set[tuple[int, int]] = set()
+    hit: set[tuple[int, int]] = set()
+    theta = heading + s.angles  # NumPy's cos and sin, as the update's (libm's may differ in the last bit)
+    for c, sn, r in zip(np.cos(theta).tolist(), np.sin(theta).tolist(), s.ranges.tolist(), strict=True):
+        reading = min(r, s.max_range)
+        j = 0
+        while j * 0.5 < reading / res:
+            gx = (x - ox) / res + c * (j * 0.5)
+            gy = (y - oy) / res + sn * (j * 0.5)
+            if 0 <= gx < nx and 0 <= gy < ny:
+                free.add((int(gy), int(gx)))
+            j += 1
+        if reading < s.max_range:
+            gx, gy = (x + reading * c - ox) / res, (y + reading * sn - oy) / res
+            if 0 <= gx < nx and 0 <= gy < ny:
+                hit.add((int(gy), int(gx)))
+    out = l.copy()
+    cfg = m.cfg
+    l0 = logit(cfg.prior)
+    for cell in free - hit:
+        out[cell] += logit(cfg.p_free) - l0
+    for cell in hit:
+        out[cell] += logit(cfg.p_hit) - l0
+    return np.clip(out, cfg.l_min, cfg.l_max)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    pose=st.tuples(st.floats(-1.0, 5.0), st.floats(-1.0, 3.0), st.floats(-math.pi, math.pi)),
+    beams=st.lists(st.tuples(st.floats(-math.pi, math.pi), st.floats(0.0, 4.0)), min_size=1, max_size=12),
+    max_range=st.floats(0.05, 3.0),
+    scans=st.integers(1, 3),
+)
+def test_update_is_eq_15_beam_by_beam(pose: tuple[float, float, float], beams: list[tuple[float, float]],
+                                       max_range: float, scans: int) -> None:
+    """The vectorised update gives the log-odds of the beam-by-beam reference exactly, for poses inside and
+    outside the grid, beams leaving it, readings at and beyond max_range and zero readings."""
+    m = grid(prior=0.45)
+    angles, ranges = (np.array(v) for v in zip(*beams, strict=True))
+    s = RangeScan(angles=angles, ranges=ranges, max_range=max_range, pose=np.array(pose))
+    expected = np.array(m.log_odds)
+    for _ in range(scans):
+        expected = _reference_update(m, s, expected)
+        m.update(s)
+        np.testing.assert_array_equal(m.log_odds, expected)
+
+
+def test_update_ignores_samples_exactly_on_the_far_grid_edges() -> None:
+    """Samples landing exactly on the upper grid edges (gx == nx, gy == ny: outside, cells are half-open)
+    are ignored as the reference ignores them (x = 0.55 + 34.5 res and y = 0.55 + 14.5 res are the edges)."""
+    m = grid()
+    expected = np.array(m.log_odds)
+    for angle, reading in ((0.0, 3.46), (math.pi / 2, 1.46)):
+        s = RangeScan(angles=np.array([angle]), ranges=np.array([reading]), max_range=5.0,
+                      pose=np.array([0.55, 0.55, 0.0]))
+        expected = _reference_update(m, s, expected)
+        m.update(s)
+        np.testing.assert_array_equal(m.log_odds, expected)

@@ -141,16 +141,38 @@ class OccupancyGridMap:
         cos, sin = np.cos(theta), np.sin(theta)
         res = self._res
         # samples t_j = j / 2 cells (spacing res / 2) along each beam with t_j < reading / res: the first
-        # ceil(2 reading / res) of them (j / 2 < r <=> j < 2 r, exact in binary), generated ragged, beam by beam
+        # ceil(2 reading / res) of them (j / 2 < r <=> j < 2 r, exact in binary), on a (beams, longest) array
+        # whose samples past a beam's count are marked in a spare last cell (the beams are nearly all of one
+        # length: no ragged bookkeeping)
         counts = np.ceil(2.0 * (reading / res)).astype(np.intp)
         ncells = self._nx * self._ny
-        free = np.zeros(ncells, dtype=bool)
-        total = int(counts.sum())
-        if total:
-            beam = np.repeat(np.arange(theta.size), counts)
-            t = (np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)) * 0.5  # (T,) cells
+        free = np.zeros(ncells + 1, dtype=bool)
+        longest = int(counts.max()) if counts.size else 0
+        if longest:
+            j = np.arange(longest)
+            t = j * 0.5  # (S,) cells
             cx, cy = (x - self._origin[0]) / res, (y - self._origin[1]) / res
-            free[self._flat(cx + cos[beam] * t, cy + sin[beam] * t)] = True
+            gx = cos[:, None] * t
+            gx += cx
+            gy = sin[:, None] * t
+            gy += cy
+            valid = j[None, :] < counts[:, None]  # (B, S)
+            # each beam's samples run monotonically from its origin to its last one (j = count - 1): when all
+            # of these end points lie inside the grid, so does every sample
+            rows = np.flatnonzero(counts)
+            last = counts[rows] - 1
+            ex, ey = gx[rows, last], gy[rows, last]
+            nx, ny = self._nx, self._ny
+            if (0 <= cx < nx and 0 <= cy < ny and ex.min() >= 0 and ex.max() < nx and ey.min() >= 0
+                    and ey.max() < ny):
+                # floor(g) in [0, n) <=> g in [0, n), and for g >= 0 truncation is the floor
+                flat = gy.astype(np.intp)
+                flat *= nx
+                flat += gx.astype(np.intp)
+                free[np.where(valid, flat, ncells)] = True
+            else:
+                free[self._flat(gx, gy, valid)] = True
+        free = free[:ncells]
         hits = reading < scan.max_range
         hit = np.zeros(ncells, dtype=bool)
         if np.any(hits):
