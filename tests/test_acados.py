@@ -110,7 +110,8 @@ def test_rti_map_patches_build_the_same_qp(seed):
     xs[3, :2] = wx0 - 0.2, wy0 - 0.2  # below left of it
     xs[4, :2] = wx0 + h * (nodes - 1), wy0 + h * 10.5  # on the window's last node line
     stages_full = stage_parameters(p, lay, data.x0)
-    stages_local = stage_parameters(p, lay, data.x0, xs[:, :2], h)
+    p_short, _ = solver.parameters(data, cold_guess(data, cfg), table=False)
+    stages_local = stage_parameters(p_short, lay, data.x0, solver.window.patches(data, xs[:, :2]))
     assert stages_local.shape == (n + 1, local.p.shape[0])
     xu = ca.vertcat(full.x, full.u)
 

@@ -94,6 +94,33 @@ def test_reach_window_is_the_blurred_map_on_its_nodes():
         assert ys[0] <= xy[1] - reach and ys[-1] >= xy[1] + reach
 
 
+
+@pytest.mark.parametrize("grid", [True, False])
+def test_reach_window_patches_are_the_table_around_each_position(grid):
+    """``ReachWindow.patches``: for each position the lower-left node and the table's values at the 2 x 2
+    nodes of the window cell holding it (the edge cell outside the window), computed without the table, to
+    round-off; with or without an occupancy grid (then the prior)."""
+    cfg = planner_config(NO_CODEGEN)
+    rng = np.random.default_rng(3)
+    for seed, xy in enumerate([(2.5, 2.5), (0.1, 0.3), (9.9, 9.7), (-3.0, 5.0)]):
+        cfg, data = problem(cfg, obstacles=3, static=0, seed=seed)
+        data = dataclasses.replace(data, x0=np.array([xy[0], xy[1], 0.0, 0.0, 0.0]),
+                                   occupancy=data.occupancy if grid else None)
+        win = ReachWindow(cfg)
+        (wx0, wy0), table = win.values(data)
+        pos = np.array(xy) + rng.uniform(-3.5, 3.5, (40, 2))  # partly outside the window
+        pos[0] = wx0 + win.h * 5, wy0 + win.h * 9  # on a node (either cell: the interpolant is continuous)
+        got = win.patches(data, pos)
+        ix = np.clip(np.floor((pos[:, 0] - wx0) / win.h), 0, win.nodes - 2).astype(int)
+        iy = np.clip(np.floor((pos[:, 1] - wy0) / win.h), 0, win.nodes - 2).astype(int)
+        np.testing.assert_allclose(got[:, 0], wx0 + ix * win.h, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got[:, 1], wy0 + iy * win.h, rtol=0, atol=1e-12)
+        expected = np.stack([table[iy, ix], table[iy, ix + 1], table[iy + 1, ix], table[iy + 1, ix + 1]], 1)
+        np.testing.assert_allclose(got[:, 2:], expected, rtol=1e-12, atol=1e-13)
+        inside = (pos[:, 0] >= wx0) & (pos[:, 0] < wx0 + win.h * (win.nodes - 1))
+        assert inside.any() and not inside.all()
+
+
 # ----------------------------------------------------------------------------- exact pruning
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.integers(0, 10_000), st.floats(0.0, 1.25))

@@ -8,7 +8,10 @@ the controls into the next state. Its terms are the same CasADi expressions as t
 costs at x_{k+1}" to acados' "stage k, costs at x_k": stage 0 carries control and smoothness, stage k >= 1 also
 tracking, risk, map and the slack penalty at x_k, the terminal stage those at x_N plus the terminal term. The
 per-stage parameters are [goal, risk column of step k, constraint column of step k, window origin, table], cut
-from the NLP's parameter vector (``_GradientSolver.parameters``), so both solvers solve one problem. Bounds,
+from the NLP's parameter vector (``_GradientSolver.parameters``), so both solvers solve one problem; under RTI
+the table is the 2 x 2 patch of nodes around stage k's linearisation point (``ReachWindow.patches``: the
+same value, gradient and Hessian there, so the same QP, for ~150 instead of ~3400 parameters per stage, which
+acados copies into each of its 9 functions per stage at every step). Bounds,
 the angular-acceleration limit (28) and the control-horizon holds are linear constraints; the safety rows
 g_ij + S >= 0 (29)/(30) are nonlinear constraints h with S >= 0 as control bounds.
 
@@ -265,40 +268,24 @@ def ocp_expressions(cfg: PlannerConfig, lay: _Layout, window: Any, local_map: bo
                           safety)
 
 
-def stage_parameters(p: FloatArray, lay: _Layout, x0: FloatArray, positions: FloatArray | None = None,
-                     h: float | None = None) -> FloatArray:
+def stage_parameters(p: FloatArray, lay: _Layout, x0: FloatArray, patches: FloatArray | None = None
+                     ) -> FloatArray:
     """The OCP's per-stage parameters (N+1, np) cut from the NLP's parameter vector [goal, risk (N, 5 jc),
     cons (N, _CONS kc), wpos, table]: stage k >= 1 gets the columns of step k (index k - 1), stage 0 those of
     step 1 (its state terms are constant and not in the cost). Unused constraint slots, at solvers._FAR (1 km
     from the origin) in the NLP, move 100 m from the robot x0: still inactive, and within the finite upper
     bound the QP needs (_H_BIG).
 
-    With ``positions`` (N+1, 2), the linearisation points of the stages (m), and ``h`` the window's node
-    spacing (m), the OCP of ``ocp_expressions(..., local_map=True)``: stage k's [wpos, table] is its patch,
-    the lower-left node of the window cell that holds position k and the table at that cell's 2 x 2 nodes
-    [(ix, iy), (ix + 1, iy), (ix, iy + 1), (ix + 1, iy + 1)] (a position outside the window takes the edge
-    cell, which the interpolant extrapolates, as the whole table's does)."""
+    With ``patches`` (N+1, 6), the map patches of the stages' linearisation points
+    (``ReachWindow.patches``), the OCP of ``ocp_expressions(..., local_map=True)``: stage k's [wpos, table]
+    is patches[k] (and ``p`` may stop after the window origin, ``parameters(..., table=False)``)."""
     n = lay.n
     nr, ncons = 5 * lay.jc, _CONS * lay.kc * (1 if lay.ns else 0)
     risk = p[3 : 3 + n * nr].reshape(n, nr)
     cons = p[3 + n * nr : 3 + n * nr + n * ncons].reshape(n, ncons)
-    rest = p[3 + n * (nr + ncons) :]
-    if positions is not None:
-        if h is None:
-            raise ValueError("stage_parameters needs the window's node spacing h with positions")
-        nodes = lay.nodes
-        wx0, wy0 = float(rest[0]), float(rest[1])
-        table = rest[2:].reshape(nodes, nodes)
-        pos = np.asarray(positions, dtype=float)
-        ix = np.clip(np.floor((pos[:, 0] - wx0) / h), 0, nodes - 2).astype(np.intp)
-        iy = np.clip(np.floor((pos[:, 1] - wy0) / h), 0, nodes - 2).astype(np.intp)
-        rest = np.empty((n + 1, 6))
-        rest[:, 0] = wx0 + ix * h
-        rest[:, 1] = wy0 + iy * h
-        rest[:, 2] = table[iy, ix]
-        rest[:, 3] = table[iy, ix + 1]
-        rest[:, 4] = table[iy + 1, ix]
-        rest[:, 5] = table[iy + 1, ix + 1]
+    rest = p[3 + n * (nr + ncons) :] if patches is None else np.asarray(patches, dtype=float)
+    if patches is not None and rest.shape != (n + 1, 6):
+        raise ValueError(f"patches must have shape ({n + 1}, 6), got {rest.shape}")
     out = np.empty((n + 1, 3 + nr + ncons + rest.shape[-1]))
     out[:, 0:3] = p[0:3]
     out[1:, 3 : 3 + nr] = risk
@@ -339,7 +326,7 @@ class _Ocp:
             raise ValueError("the acados OCP needs the uniform layout (slack_states)")
         self.cfg, self.lay, self.mode = cfg, lay, mode
         # RTI linearises once per step: its map term reads each stage's 2 x 2 patch of the table (``set_params``)
-        self.local_map, self.h = mode == "rti", float(window.h)
+        self.local_map = mode == "rti"
         n, ns = lay.n, lay.ns
         self.nx, self.nu = 7 + ns, 2 + ns
         ocp, self.np_stage = self._ocp(cfg, lay, window, mode)
@@ -507,10 +494,10 @@ class _Ocp:
         return h.hexdigest()[:24]
 
     # ------------------------------------------------------------------ numbers
-    def set_params(self, p: FloatArray, x0: FloatArray, positions: FloatArray) -> None:
-        """The per-stage parameters (``stage_parameters``) into the solver; ``positions`` (N+1, 2): the stages'
-        linearisation points, which choose the map patches of an RTI OCP (``local_map``)."""
-        self.p[:] = stage_parameters(p, self.lay, x0, positions if self.local_map else None, self.h)
+    def set_params(self, p: FloatArray, x0: FloatArray, patches: FloatArray | None = None) -> None:
+        """The per-stage parameters (``stage_parameters``) into the solver; ``patches``: the map patches of
+        the stages' linearisation points, for an RTI OCP (``local_map``)."""
+        self.p[:] = stage_parameters(p, self.lay, x0, patches)
         cap = self.solver.capsule
         for k in range(self.lay.n + 1):
             self._params(cap, k, self._p_ptr[k], self.np_stage)
@@ -673,7 +660,8 @@ class AcadosSolver(_GradientSolver):
 
     def solve(self, data: ProblemData, guess: Guess) -> SolveOutput:
         cfg = self.cfg
-        p, lay, t0, parameters_ms = self.timed_parameters(data, guess)
+        # RTI reads patches of the map table around its linearisation points (``_Ocp.local_map``): no table
+        p, lay, t0, parameters_ms = self.timed_parameters(data, guess, table=self.mode != "rti")
         t_build = time.perf_counter()
         library_ms = 0.0
         ocp = self._get_ocp(lay)
@@ -690,8 +678,12 @@ class AcadosSolver(_GradientSolver):
         # the exact cost, as a time-limited solve does.
         for attempt in range(1 + cfg.solver.acados_extra_iterations):
             xs, us = self._iterate(ocp, lay, data, states, controls)
-            if attempt == 0 or ocp.local_map:  # the map patches follow the linearisation point
-                ocp.set_params(p, data.x0, xs[:, :2])
+            if ocp.local_map:  # the map patches follow the linearisation point
+                t_par = time.perf_counter()
+                ocp.set_params(p, data.x0, self.window.patches(data, xs[:, :2]))
+                parameters_ms += (time.perf_counter() - t_par) * 1e3
+            elif attempt == 0:
+                ocp.set_params(p, data.x0)
             ocp.set_iterate(xs, us)
             if attempt == 0:  # a shifted previous solution carries (empty) multipliers: acados keeps the real ones
                 ocp.shift_multipliers(warm=guess.lam_g is not None, shift=cfg.solver.acados_shift_multipliers)

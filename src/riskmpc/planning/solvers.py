@@ -358,6 +358,48 @@ class ReachWindow:
             table += r.alpha * self._occupancy(data, ix0, iy0)
         return (wx0, wy0), table
 
+    def patches(self, data: ProblemData, positions: FloatArray) -> FloatArray:
+        """The table's 2 x 2 patch around each of ``positions`` (M, 2) (m), without the whole table: (M, 6) =
+        [lower-left node x, y (m), values at nodes (ix, iy), (ix + 1, iy), (ix, iy + 1), (ix + 1, iy + 1)]
+        of the window cell [ix, ix + 1] x [iy, iy + 1] (node indices) that holds the position, the edge cell
+        for a position outside the window. The values are ``values``' at those nodes (to round-off: the same
+        sums in another order), computed on the few node rows and columns the patches use."""
+        r = self.cfg.risk
+        ix0, iy0, wx0, wy0 = self.corner(data)
+        h, last = self.h, self.nodes - 2
+        pos = np.asarray(positions, dtype=float)
+        ix = np.clip(np.floor((pos[:, 0] - wx0) / h), 0, last).astype(np.intp)
+        iy = np.clip(np.floor((pos[:, 1] - wy0) / h), 0, last).astype(np.intp)
+        cols = np.unique(np.concatenate([ix, ix + 1]))  # node columns and rows used, sorted
+        rows = np.unique(np.concatenate([iy, iy + 1]))
+        sub = map_gaussian_nodes(wx0 + h * cols, wy0 + h * rows, data, self.cfg)  # (rows, cols)
+        if r.alpha:
+            sub += r.alpha * self._occupancy_nodes(data, ix0, iy0, rows, cols)
+        jx, jy = np.searchsorted(cols, ix), np.searchsorted(rows, iy)
+        out = np.empty((pos.shape[0], 6))
+        out[:, 0] = wx0 + ix * h
+        out[:, 1] = wy0 + iy * h
+        out[:, 2] = sub[jy, jx]
+        out[:, 3] = sub[jy, jx + 1]
+        out[:, 4] = sub[jy + 1, jx]
+        out[:, 5] = sub[jy + 1, jx + 1]
+        return out
+
+    def _occupancy_nodes(self, data: ProblemData, ix0: int, iy0: int, rows: np.ndarray, cols: np.ndarray
+                         ) -> FloatArray:
+        """``_occupancy`` at the nodes rows x cols only: node 2i is window cell i, node 2i + 1 the mean of
+        cells i and i + 1, so each node's row of the blur is a mean of one or two cells' rows."""
+        og = data.occupancy
+        if og is None:
+            return np.full((rows.size, cols.size), self.cfg.grid.prior)
+        k = 2 * self.cells + 1
+        ny, nx = og.shape
+        ky, y0, y1 = self._kernel(iy0, k, ny)
+        kx, x0, x1 = self._kernel(ix0, k, nx)
+        ry = 0.5 * (ky[rows // 2] + ky[(rows + 1) // 2])
+        rx = 0.5 * (kx[cols // 2] + kx[(cols + 1) // 2])
+        return ry @ og.probabilities[y0:y1, x0:x1] @ rx.T
+
     def _occupancy(self, data: ProblemData, ix0: int, iy0: int) -> FloatArray:
         og = data.occupancy
         k = 2 * self.cells + 1  # cells per axis
@@ -1074,8 +1116,11 @@ class _GradientSolver:
         return "vm" if self._nlp is None else self._nlp.variant
 
     # ------------------------------------------------------------------ parameters
-    def parameters(self, data: ProblemData, guess: Guess | None = None) -> tuple[FloatArray, _Layout]:
-        """The NLP parameter vector for ``data`` and the layout it belongs to (see the module docstring).
+    def parameters(self, data: ProblemData, guess: Guess | None = None, *, table: bool = True
+                   ) -> tuple[FloatArray, _Layout]:
+        """The NLP parameter vector for ``data`` and the layout it belongs to (see the module docstring);
+        without ``table``, the vector stops after the window origin (the acados RTI backend reads patches of
+        the table, ``ReachWindow.patches``, instead of the whole table).
 
         Safety-constraint slots of step i: every moving obstacle (j, i) and static point m whose constraint
         can become active (``live``: |c - p_0| - reach_i - d_safe - c_j sqrt(lambda_max) <= 0.25 m, else it
@@ -1140,9 +1185,13 @@ class _GradientSolver:
             ks, slots = np.nonzero(order < j + m)
             cons[ks, slots] = cand[ks, order[ks, slots]]
         self._cons = cons
-        (wx0, wy0), table = self.window.values(data)
+        if table:
+            (wx0, wy0), values = self.window.values(data)
+        else:
+            wx0, wy0 = self.window.corner(data)[2:]
+            values = np.zeros(0)
         p = np.concatenate([
-            [data.goal[0], data.goal[1], data.psi_ref], risk.ravel(), cons.ravel(), [wx0, wy0], table.ravel(),
+            [data.goal[0], data.goal[1], data.psi_ref], risk.ravel(), cons.ravel(), [wx0, wy0], values.ravel(),
         ])
         return p, lay
 
@@ -1209,11 +1258,12 @@ class _GradientSolver:
         return dict(zip(names, vals.tolist(), strict=True))
 
     # ------------------------------------------------------------------ solve
-    def timed_parameters(self, data: ProblemData, guess: Guess) -> tuple[FloatArray, _Layout, float, float]:
+    def timed_parameters(self, data: ProblemData, guess: Guess, *, table: bool = True
+                         ) -> tuple[FloatArray, _Layout, float, float]:
         """``parameters`` and when the solve began: (p, layout, start (perf_counter s), parameters_ms); the
         common start of every solve of this NLP (the acados backend's too)."""
         t0 = time.perf_counter()
-        p, lay = self.parameters(data, guess)
+        p, lay = self.parameters(data, guess, table=table)
         return p, lay, t0, (time.perf_counter() - t0) * 1e3
 
     def solve(self, data: ProblemData, guess: Guess) -> SolveOutput:
