@@ -370,12 +370,16 @@ class ReachWindow:
         pos = np.asarray(positions, dtype=float)
         ix = np.clip(np.floor((pos[:, 0] - wx0) / h), 0, last).astype(np.intp)
         iy = np.clip(np.floor((pos[:, 1] - wy0) / h), 0, last).astype(np.intp)
-        cols = np.unique(np.concatenate([ix, ix + 1]))  # node columns and rows used, sorted
-        rows = np.unique(np.concatenate([iy, iy + 1]))
+        # the node columns and rows used, sorted, and where each patch's first one sits among them
+        used = np.zeros((2, self.nodes), dtype=bool)
+        used[0, ix] = used[0, ix + 1] = True
+        used[1, iy] = used[1, iy + 1] = True
+        cols, rows = np.flatnonzero(used[0]), np.flatnonzero(used[1])
+        rank = np.cumsum(used, axis=1) - 1
+        jx, jy = rank[0, ix], rank[1, iy]
         sub = map_gaussian_nodes(wx0 + h * cols, wy0 + h * rows, data, self.cfg)  # (rows, cols)
         if r.alpha:
             sub += r.alpha * self._occupancy_nodes(data, ix0, iy0, rows, cols)
-        jx, jy = np.searchsorted(cols, ix), np.searchsorted(rows, iy)
         out = np.empty((pos.shape[0], 6))
         out[:, 0] = wx0 + ix * h
         out[:, 1] = wy0 + iy * h
