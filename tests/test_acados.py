@@ -252,9 +252,11 @@ def test_acados_plan_is_the_rollout_of_its_controls_and_guarded(tmp_path):
         if not out.success:  # a failed QP: the planner retries from a reset start or brakes
             continue
         solved += 1
+        # exactly the projection's rollout (the planner takes it as it is: extra["rollout"])
+        assert out.extra["rollout"]
         u, x = clip_controls(out.controls, data.x0, cfg)
-        np.testing.assert_allclose(out.controls, u, atol=1e-12)
-        np.testing.assert_allclose(out.states, x, atol=1e-12)
+        np.testing.assert_array_equal(out.controls, u)
+        np.testing.assert_array_equal(out.states, x)
         worst = float(safety_violation(x[None], data, cfg).max())
         assert worst <= cfg.solver.acados_guard or "best rollout" in out.message, (seed, worst, out.message)
         if "best rollout" in out.message:  # the guard ran: its choice is the cheapest candidate

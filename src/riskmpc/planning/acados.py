@@ -708,11 +708,14 @@ class AcadosSolver(_GradientSolver):
             if not slack.size or float(slack.max()) <= guard:
                 break
         if ok and finite and slack.size and float(slack.max()) > guard:
-            states, controls, how = self._best_rollout(data, guess, controls)
+            states, controls, how = self._best_rollout(data, guess, controls, states)
             status = f"{status}; best rollout ({how})"
             slack = safety_violation(states[None], data, cfg)[0]
         elapsed = time.perf_counter() - t0 - t_build
-        extra: dict[str, Any] = {"dropped_constraints": self._dropped, "compiled": self.variant,
+        # "rollout": the plan is clip_controls' rollout of its controls from x0 (the planner does not project
+        # it again: the projection is idempotent)
+        extra: dict[str, Any] = {"rollout": bool(ok and finite), "dropped_constraints": self._dropped,
+                                 "compiled": self.variant,
                                  "plugin": self.plugin, "build_ms": ocp.build_ms if ocp.compiled_now else 0.0,
                                  "acados_status": code, "parameters_ms": parameters_ms, "library_ms": library_ms}
         ocp.compiled_now = False

@@ -354,8 +354,12 @@ class Planner:
             status = PlanStatus.FALLBACK
             self._prev = None
         else:
-            # keep the plan inside the limits even if the solver returned a slightly infeasible iterate
-            controls, states = clip_controls(out.controls, data.x0, cfg)
+            # keep the plan inside the limits even if the solver returned a slightly infeasible iterate (a plan
+            # that is the projection's rollout already, extra["rollout"], would come back unchanged)
+            if out.extra.get("rollout"):
+                controls, states = out.controls, out.states
+            else:
+                controls, states = clip_controls(out.controls, data.x0, cfg)
             if out.time_limited:
                 status = PlanStatus.TIME_LIMIT
             elif out.max_slack > 1e-3 and status is PlanStatus.SOLVED:

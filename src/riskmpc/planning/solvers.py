@@ -1384,18 +1384,20 @@ class _GradientSolver:
         g_st = np.where(static, g, np.inf).min(axis=1) if g.shape[1] else np.full(g.shape[0], np.inf)
         return np.maximum(0.0, -np.column_stack([g_mov, g_st]))
 
-    def _best_rollout(self, data: ProblemData, guess: Guess, controls: FloatArray | None) -> tuple[
-        FloatArray, FloatArray, str
-    ]:
+    def _best_rollout(self, data: ProblemData, guess: Guess, controls: FloatArray | None,
+                      states: FloatArray | None = None) -> tuple[FloatArray, FloatArray, str]:
         """(states, controls, which) of the lowest exact cost (26)-(27) (safety penalty included) among the
         dynamically feasible rollouts of the warm start, the iterate's controls (if finite) and braking, in
-        one batched evaluation. The next solve warm-starts from the winner, braking included: warm-starting it
-        from the best plan instead (tried: paper suite, fatrop capped at 15 iterations, 600 seeds) brought the
-        collisions back to 65 of 600, against 48 with braking kept and 64 without the candidate."""
+        one batched evaluation; ``states``: the rollout of ``controls`` when they are ``clip_controls``' output
+        already (not projected again). The next solve warm-starts from the winner, braking included:
+        warm-starting it from the best plan instead (tried: paper suite, fatrop capped at 15 iterations, 600
+        seeds) brought the collisions back to 65 of 600, against 48 with braking kept and 64 without the
+        candidate."""
         cfg = self.cfg
         cands = [("warm start", *clip_controls(guess.controls, data.x0, cfg))]
         if controls is not None:
-            cands.append(("iterate", *clip_controls(controls, data.x0, cfg)))
+            cands.append(("iterate", *((controls, states) if states is not None else
+                                       clip_controls(controls, data.x0, cfg))))
         cands.append(("brake", *brake_plan(data.x0, cfg, self.n)))  # the planner's fallback command
         terms = evaluate_costs(np.stack([c[2] for c in cands]), np.stack([c[1] for c in cands]), data, cfg)
         costs = np.sum(list(terms.values()), axis=0)  # (candidates,)
