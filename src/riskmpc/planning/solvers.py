@@ -377,7 +377,8 @@ class ReachWindow:
         cols, rows = np.flatnonzero(used[0]), np.flatnonzero(used[1])
         rank = np.cumsum(used, axis=1) - 1
         jx, jy = rank[0, ix], rank[1, iy]
-        sub = map_gaussian_nodes(wx0 + h * cols, wy0 + h * rows, data, self.cfg)  # (rows, cols)
+        xs, ys = (np.asarray(o + h * c, dtype=np.float64) for o, c in ((wx0, cols), (wy0, rows)))
+        sub = map_gaussian_nodes(xs, ys, data, self.cfg)  # (rows, cols)
         if r.alpha:
             sub += r.alpha * self._occupancy_nodes(data, ix0, iy0, rows, cols)
         out = np.empty((pos.shape[0], 6))
