@@ -30,8 +30,8 @@ as a time-limited interior-point solve does.
 **Experimental.** Measured (2026-12-15, paper suite, mpc-cv, 200 paired seeds, ``benchmarks/acados/``): with
 the guard 16 collisions (8 %; 13 in a run before a formulation-neutral change) against 6 with fatrop and 4
 with IPOPT, and 26.5 s to the goal against 22 s (it brakes more); without it (the solver's states as the
-plan) 58. Step time at 10 walkers 3.3 ms p50,
-4.5 ms p99 (fatrop 3.6 / 14.7 ms in the same run): one QP per step bounds the tail. On single problems SQP
+plan) 58. Step time at 10 walkers 2.1-2.4 ms p50, 3.3-3.8 ms p99 (``benchmarks/README.md``, seventh session;
+fatrop ~3.3 / 15 ms): one QP per step bounds the tail. On single problems SQP
 reaches IPOPT's plan (``tests/test_acados.py``), so the formulation is the NLP's.
 
 acados is not on PyPI as such. ``python -m riskmpc.planning.acados install`` (``make acados``) takes its
