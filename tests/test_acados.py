@@ -135,6 +135,38 @@ def test_rti_map_patches_build_the_same_qp(seed):
     assert abs(wrong - right) > 1e-9
 
 
+
+def test_rti_patches_pick_the_interpolants_cell_on_node_lines():
+    """On a node line (and one ulp either side) the patch is the cell the NLP's interpolant reads, so the
+    one-sided gradient of the map term is the interpolant's: robots and points at round coordinates put
+    x - wx0 exactly on nodes (a floor of (x - wx0) / h picked the cell below at some of them)."""
+    import dataclasses
+
+    from riskmpc.planning.solvers import _step_functions
+
+    cfg, data = problem(planner_config({"risk": {"constraint": "chance"}}), obstacles=3, static=2, seed=0)
+    solver = IpoptSolver(cfg)
+    win = solver.window
+    _, lay = solver.parameters(data, cold_guess(data, cfg))
+    full = _step_functions(cfg, lay, win).interp
+    patch = ca.interpolant("map_patch", "linear", [[0.0, win.h]] * 2)
+    pt, tab, tl = ca.MX.sym("pt", 2), ca.MX.sym("t", lay.nodes**2), ca.MX.sym("tl", 4)
+    grad_full = ca.Function("gf", [pt, tab], [ca.gradient(full(pt, tab), pt)])
+    grad_patch = ca.Function("gl", [pt, tl], [ca.gradient(patch(pt, tl), pt)])
+    for robot in ([6.1, 3.2], [2.5, 7.0], [1.3, 4.4]):
+        d = dataclasses.replace(data, x0=np.array([*robot, 0.3, 0.0, 0.0]))
+        (wx0, wy0), table = win.values(d)
+        g = np.round(robot[0] + np.arange(-20, 21) * 0.05, 2)
+        y = np.full_like(g, robot[1] + 0.013)
+        pos = np.vstack([np.column_stack([x, y]) for x in (g, np.nextafter(g, np.inf), np.nextafter(g, -np.inf))])
+        for q, pa in zip(pos, win.patches(d, pos), strict=True):
+            a = np.asarray(grad_full(q - [wx0, wy0], table.ravel())).ravel()
+            b = np.asarray(grad_patch(q - pa[:2], pa[2:])).ravel()
+            np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-9, err_msg=f"robot {robot}, point {q}")
+    with pytest.raises(ValueError, match="positions"):
+        win.patches(data, np.array([[np.nan, 1.0]]))
+
+
 def test_missing_acados_names_the_fix(tmp_path, monkeypatch):
     from riskmpc.planning import acados
 
@@ -267,6 +299,121 @@ def test_acados_plan_is_the_rollout_of_its_controls_and_guarded(tmp_path):
             chosen = sum(evaluate_costs(x[None], u[None], data, cfg).values())[0]
             assert chosen <= min(costs) + 1e-9
     assert solved >= 3 and guarded >= 1
+
+
+
+@needs_acados
+@pytest.mark.slow
+def test_rti_patches_follow_every_linearisation_point_and_a_failed_extra_step_keeps_a_rollout(tmp_path,
+                                                                                            monkeypatch):
+    """With extra RTI steps (``acados_extra_iterations``) every step's map patches are those of its own
+    linearisation point (stale patches change the plan by decimetres). When an extra step's QP fails, the
+    previous step's rollout stands, and it is exactly ``clip_controls``' rollout of its controls (the planner
+    does not project plans flagged ``extra["rollout"]`` again)."""
+    from riskmpc.planning import acados
+    from riskmpc.planning.acados import AcadosSolver
+
+    cfg = planner_config({"solver": {"type": "acados", "codegen_dir": str(tmp_path), "max_solve_ms": 1e5,
+                                     "acados_guard": 0.0, "acados_extra_iterations": 2}})
+    solver = AcadosSolver(cfg)
+    seen: dict[str, list[np.ndarray]] = {"patches": [], "iterate": []}
+    patches, set_iterate = solver.window.patches, acados._Ocp.set_iterate
+
+    def record_patches(data, positions):  # type: ignore[no-untyped-def]
+        seen["patches"].append(np.array(positions))
+        return patches(data, positions)
+
+    def record_iterate(self, xs, us):  # type: ignore[no-untyped-def]
+        seen["iterate"].append(np.array(xs[:, :2]))
+        return set_iterate(self, xs, us)
+
+    monkeypatch.setattr(solver.window, "patches", record_patches)
+    monkeypatch.setattr(acados._Ocp, "set_iterate", record_iterate)
+    extra_steps = 0
+    for seed in range(8):
+        _, data = problem(cfg, obstacles=3, static=2, seed=seed)
+        seen["patches"].clear()
+        seen["iterate"].clear()
+        solver.solve(data, cold_guess(data, cfg))
+        assert len(seen["patches"]) == len(seen["iterate"]) >= 1
+        for a, b in zip(seen["patches"], seen["iterate"], strict=True):
+            np.testing.assert_array_equal(a, b)
+        extra_steps += len(seen["iterate"]) - 1
+    assert extra_steps >= 2
+
+    # the second QP of every solve fails, leaving controls beyond the limits: the first step's rollout is the plan
+    solve, read = acados._Ocp.solve, acados._Ocp.read_controls
+    calls = [0]
+
+    def fail_second(self):  # type: ignore[no-untyped-def]
+        calls[0] += 1
+        return solve(self) if calls[0] == 1 else 4  # 4: ACADOS_QP_FAILURE
+
+    def read_wild(self):  # type: ignore[no-untyped-def]
+        u = read(self)
+        if calls[0] >= 2:
+            u[:, 0] += 10.0
+        return u
+
+    monkeypatch.setattr(acados._Ocp, "solve", fail_second)
+    monkeypatch.setattr(acados._Ocp, "read_controls", read_wild)
+    failed = 0
+    for seed in range(8):
+        _, data = problem(cfg, obstacles=3, static=2, seed=seed)
+        calls[0] = 0
+        out = solver.solve(data, cold_guess(data, cfg))
+        if calls[0] < 2 or not out.success:
+            continue
+        failed += 1
+        assert "in extra step 1" in out.message and out.extra["rollout"]
+        u, x = clip_controls(out.controls, data.x0, cfg)
+        np.testing.assert_array_equal(out.controls, u)
+        np.testing.assert_array_equal(out.states, x)
+    assert failed >= 1
+
+
+@needs_acados
+def test_acados_non_finite_guess_is_a_failed_solve(tmp_path):
+    """A non-finite warm start has no linearisation point: a failed solve (the planner then tries a reset
+    start or brakes), not an exception from the map patches."""
+    from riskmpc.planning.acados import AcadosSolver
+
+    cfg = planner_config({"solver": {"type": "acados", "codegen_dir": str(tmp_path), "max_solve_ms": 1e5}})
+    cfg, data = problem(cfg, obstacles=3, static=2, seed=0)
+    guess = cold_guess(data, cfg)
+    guess.states[3, 0] = np.nan
+    out = AcadosSolver(cfg).solve(data, guess)
+    assert not out.success and "non-finite" in out.message and not out.extra["rollout"]
+
+
+
+@needs_acados
+@pytest.mark.slow
+def test_planner_projects_a_solvers_rollout_under_its_own_limits_and_hands_out_copies(tmp_path):
+    """The planner skips its projection only for a rollout made under its own limits: a solver built with
+    looser limits has its plan projected onto the planner's; the plan handed out is a copy (editing it does not
+    change the next warm start)."""
+    from riskmpc.config import load_config
+    from riskmpc.planning.acados import AcadosSolver
+    from riskmpc.planning.planner import Planner
+    from riskmpc.world.simulator import World
+
+    scen = load_config("paper", {"planner": {"solver": {"type": "acados", "codegen_dir": str(tmp_path),
+                                                        "max_solve_ms": 1e5}}})
+    tight = scen.planner.model_copy(update={"v_max": 0.3})
+    world = World(scen)
+    obs, _ = world.reset(seed=0)
+    planner = Planner(tight, solver=AcadosSolver(scen.planner))
+    for _ in range(6):
+        res = planner.plan(obs)
+        assert res.control.v <= 0.3 + 1e-12
+        obs, *_ = world.step(res.control)
+    own = Planner(scen.planner)
+    res = own.plan(obs)
+    assert own._prev is not None and res.controls is not own._prev.controls
+    before = own._prev.controls.copy()
+    res.controls[:] = 99.0
+    np.testing.assert_array_equal(own._prev.controls, before)
 
 
 def test_install_unpacks_acados_without_the_vendored_casadi(tmp_path, monkeypatch):

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from riskmpc.config import GridConfig
@@ -198,6 +198,9 @@ def _reference_update(m: OccupancyGridMap, s: RangeScan, l: np.ndarray) -> np.nd
 
 
 @settings(max_examples=60, deadline=None)
+@example(pose=(-0.5, 1.0, 0.0), beams=[(0.0, 1.0)], max_range=3.0, scans=1)  # from outside into the grid
+@example(pose=(1.0, 0.3, 0.0), beams=[(-math.pi / 2, 0.6)], max_range=3.0, scans=1)  # out through the bottom
+@example(pose=(0.3, 1.0, 0.0), beams=[(math.pi, 0.6)], max_range=3.0, scans=1)  # out through the left edge
 @given(
     pose=st.tuples(st.floats(-1.0, 5.0), st.floats(-1.0, 3.0), st.floats(-math.pi, math.pi)),
     beams=st.lists(st.tuples(st.floats(-math.pi, math.pi), st.floats(0.0, 4.0)), min_size=1, max_size=12),

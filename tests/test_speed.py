@@ -100,7 +100,7 @@ def test_reach_window_patches_are_the_table_around_each_position(grid):
     """``ReachWindow.patches``: for each position the lower-left node and the table's values at the 2 x 2
     nodes of the window cell holding it (the edge cell outside the window), computed without the table, to
     round-off; with or without an occupancy grid (then the prior)."""
-    cfg = planner_config(NO_CODEGEN)
+    cfg = planner_config({**NO_CODEGEN, "grid": {"prior": 0.3}})  # not 0.5: the prior of a missing grid shows
     rng = np.random.default_rng(3)
     for seed, xy in enumerate([(2.5, 2.5), (0.1, 0.3), (9.9, 9.7), (-3.0, 5.0)]):
         cfg, data = problem(cfg, obstacles=3, static=0, seed=seed)

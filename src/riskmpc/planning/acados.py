@@ -678,6 +678,9 @@ class AcadosSolver(_GradientSolver):
         # the exact cost, as a time-limited solve does.
         for attempt in range(1 + cfg.solver.acados_extra_iterations):
             xs, us = self._iterate(ocp, lay, data, states, controls)
+            if not np.all(np.isfinite(xs)):  # a non-finite guess: no linearisation point (nor map patches)
+                status = "non-finite linearisation point"
+                break
             if ocp.local_map:  # the map patches follow the linearisation point
                 t_par = time.perf_counter()
                 ocp.set_params(p, data.x0, self.window.patches(data, xs[:, :2]))

@@ -355,9 +355,10 @@ class Planner:
             self._prev = None
         else:
             # keep the plan inside the limits even if the solver returned a slightly infeasible iterate (a plan
-            # that is the projection's rollout already, extra["rollout"], would come back unchanged)
-            if out.extra.get("rollout"):
-                controls, states = out.controls, out.states
+            # that is the projection's rollout already, extra["rollout"], under these limits, would come back
+            # unchanged; copied: the plan handed out is not the next warm start's memory)
+            if out.extra.get("rollout") and getattr(self.solver, "cfg", None) is cfg:
+                controls, states = out.controls.copy(), out.states.copy()
             else:
                 controls, states = clip_controls(out.controls, data.x0, cfg)
             if out.time_limited:

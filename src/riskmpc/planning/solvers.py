@@ -308,6 +308,8 @@ class ReachWindow:
         reach = max(cfg.v_max, abs(cfg.v_min)) * cfg.prediction_horizon * cfg.dt + margin
         self.cells = int(math.ceil(reach / cfg.grid.resolution))  # half width in cells
         self.nodes = 4 * self.cells + 1  # per axis
+        #: node offsets from the window's origin (m), the NLP interpolant's grid (``_step_functions``)
+        self.axis: FloatArray = np.asarray(self.h * np.arange(self.nodes), dtype=np.float64)
         self._kernels: dict[tuple[int, int, int], tuple[FloatArray, int, int]] = {}
         self._axis_blur: dict[int, FloatArray] = {}  # grid axis length -> its (n, n) blur matrix
 
@@ -362,14 +364,18 @@ class ReachWindow:
         """The table's 2 x 2 patch around each of ``positions`` (M, 2) (m), without the whole table: (M, 6) =
         [lower-left node x, y (m), values at nodes (ix, iy), (ix + 1, iy), (ix, iy + 1), (ix + 1, iy + 1)]
         of the window cell [ix, ix + 1] x [iy, iy + 1] (node indices) that holds the position, the edge cell
-        for a position outside the window. The values are ``values``' at those nodes (to round-off: the same
-        sums in another order), computed on the few node rows and columns the patches use."""
+        for a position outside the window. The cell is the one the NLP's interpolant picks (its node axis
+        ``axis``, searched the way CasADi searches it: on a node line, the cell above), so that its one-sided
+        gradient there is the interpolant's too. The values are ``values``' at those nodes (to round-off: the
+        same sums in another order), computed on the few node rows and columns the patches use."""
         r = self.cfg.risk
-        ix0, iy0, wx0, wy0 = self.corner(data)
-        h, last = self.h, self.nodes - 2
         pos = np.asarray(positions, dtype=float)
-        ix = np.clip(np.floor((pos[:, 0] - wx0) / h), 0, last).astype(np.intp)
-        iy = np.clip(np.floor((pos[:, 1] - wy0) / h), 0, last).astype(np.intp)
+        if pos.ndim != 2 or pos.shape[1] != 2 or not np.all(np.isfinite(pos)):
+            raise ValueError(f"positions must be a finite (M, 2) array in m, got {np.array2string(pos, threshold=6)}")
+        ix0, iy0, wx0, wy0 = self.corner(data)
+        axis, last = self.axis, self.nodes - 2
+        ix = np.clip(np.searchsorted(axis, pos[:, 0] - wx0, side="right") - 1, 0, last)
+        iy = np.clip(np.searchsorted(axis, pos[:, 1] - wy0, side="right") - 1, 0, last)
         # the node columns and rows used, sorted, and where each patch's first one sits among them
         used = np.zeros((2, self.nodes), dtype=bool)
         used[0, ix] = used[0, ix + 1] = True
@@ -377,13 +383,13 @@ class ReachWindow:
         cols, rows = np.flatnonzero(used[0]), np.flatnonzero(used[1])
         rank = np.cumsum(used, axis=1) - 1
         jx, jy = rank[0, ix], rank[1, iy]
-        xs, ys = (np.asarray(o + h * c, dtype=np.float64) for o, c in ((wx0, cols), (wy0, rows)))
+        xs, ys = np.asarray(wx0 + axis[cols], dtype=np.float64), np.asarray(wy0 + axis[rows], dtype=np.float64)
         sub = map_gaussian_nodes(xs, ys, data, self.cfg)  # (rows, cols)
         if r.alpha:
             sub += r.alpha * self._occupancy_nodes(data, ix0, iy0, rows, cols)
         out = np.empty((pos.shape[0], 6))
-        out[:, 0] = wx0 + ix * h
-        out[:, 1] = wy0 + iy * h
+        out[:, 0] = wx0 + axis[ix]
+        out[:, 1] = wy0 + axis[iy]
         out[:, 2] = sub[jy, jx]
         out[:, 3] = sub[jy, jx + 1]
         out[:, 4] = sub[jy + 1, jx]
@@ -610,7 +616,7 @@ def _step_functions(cfg: PlannerConfig, lay: _Layout, window: ReachWindow, calls
     r = cfg.risk
     ops = rk.CasadiOps
     kappa = rk.chance_quantile(r.chance_epsilon)
-    axis = (window.h * np.arange(lay.nodes)).tolist()
+    axis = window.axis[: lay.nodes].tolist()
     interp = ca.interpolant("reach_window", "linear", [axis, axis])
     px_s, py_s = ca.SX.sym("px"), ca.SX.sym("py")
     rp_s = ca.SX.sym("rp", 5 * lay.jc)
