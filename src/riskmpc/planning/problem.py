@@ -87,8 +87,8 @@ def _occupancy_at_cells(grid: OccupancyGrid | None, px: FloatArray, py: FloatArr
     ix = np.floor((px - ox) / res).astype(int)
     iy = np.floor((py - oy) / res).astype(int)
     inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-    ixc = np.clip(ix, 0, nx - 1)
-    iyc = np.clip(iy, 0, ny - 1)
+    ixc = np.minimum(np.maximum(ix, 0), nx - 1)  # np.clip's numbers on integers, without its overhead
+    iyc = np.minimum(np.maximum(iy, 0), ny - 1)
     occ = np.where(inside, grid.probabilities[iyc, ixc], prior)
     cx = np.where(inside, ox + (ixc + 0.5) * res, px)
     cy = np.where(inside, oy + (iyc + 0.5) * res, py)
@@ -301,7 +301,9 @@ def costs_and_risk(
     terminal = p_term[0] * ex[:, -1] ** 2 + p_term[1] * ey[:, -1] ** 2 + p_term[2] * epsi2[:, -1]
     r_w = np.asarray(w.R)
     s_w = np.asarray(w.S)
-    du = np.diff(np.concatenate([np.broadcast_to(data.u_prev, controls[:, :1].shape), controls], axis=1), axis=1)
+    du = np.empty(np.shape(controls))  # Delta u_i = u_i - u_{i-1}, u_{-1} = u_prev (np.diff's subtractions)
+    np.subtract(controls[:, 1:], controls[:, :-1], out=du[:, 1:], dtype=np.float64)
+    np.subtract(controls[:, 0], data.u_prev, out=du[:, 0], dtype=np.float64)
     obstacles = obstacle_risk_exact(states, data, cfg)  # (B, N)
     cells = (map_table or _direct(data, cfg))(x[..., 0], x[..., 1])  # (B, N)
     out = {

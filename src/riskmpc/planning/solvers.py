@@ -374,8 +374,8 @@ class ReachWindow:
             raise ValueError(f"positions must be a finite (M, 2) array in m, got {np.array2string(pos, threshold=6)}")
         ix0, iy0, wx0, wy0 = self.corner(data)
         axis, last = self.axis, self.nodes - 2
-        ix = np.clip(np.searchsorted(axis, pos[:, 0] - wx0, side="right") - 1, 0, last)
-        iy = np.clip(np.searchsorted(axis, pos[:, 1] - wy0, side="right") - 1, 0, last)
+        ix = np.minimum(np.maximum(np.searchsorted(axis, pos[:, 0] - wx0, side="right") - 1, 0), last)
+        iy = np.minimum(np.maximum(np.searchsorted(axis, pos[:, 1] - wy0, side="right") - 1, 0), last)
         # the node columns and rows used, sorted, and where each patch's first one sits among them
         used = np.zeros((2, self.nodes), dtype=bool)
         used[0, ix] = used[0, ix + 1] = True
