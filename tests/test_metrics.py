@@ -94,6 +94,8 @@ def test_table1_metrics_on_a_straight_line() -> None:
     assert m.J_IAE == pytest.approx((3 + 2 + 1 + 0) * 0.5)
     assert m.L == pytest.approx(3.0)
     assert m.J_u == pytest.approx((4.0 + 4.25 + 2.0) * 0.5)
+    # command changes (0, 0.5), (-1, -1.5): (0.25 + 3.25) / dt
+    assert m.J_du == pytest.approx((0.25 + 3.25) / 0.5)
     assert m.d_min == pytest.approx(0.25)
     assert m.C_bar == pytest.approx(2.0)
     assert m.final_position == (3.0, 0.0)
@@ -167,6 +169,7 @@ EXPECTED_KEYS = {
     "J_IAE",
     "L",
     "J_u",
+    "J_du",
     "d_min",
     "C_bar",
     "final_position",
@@ -215,6 +218,7 @@ def test_format_final_metrics_matches_fig6_layout() -> None:
     assert lines[3].startswith("Integral absolute error J_IAE") and lines[3].endswith("= 3.0000")
     assert "Trajectory length L              = 3.0000" in lines
     assert "Control energy J_u               = 5.1250" in lines
+    assert "Control rate energy J_du         = 7.0000" in lines
     assert "Minimum clearance d_min          = 0.2500" in lines
     assert "Average predictive risk C_bar    = 2.0000" in lines
     assert "Final position                   = (3.000, 0.000)" in lines
@@ -313,3 +317,6 @@ def test_properties(log: EpisodeLog) -> None:
     assert m.J_IAE <= math.sqrt(3 * (log.states.shape[0]) * log.dt * m.J_ISE) + 1e-9
     doubled = make_log(log.states, 2.0 * log.controls, goal=log.goal, dt=log.dt)
     assert compute_metrics(doubled).J_u == pytest.approx(4.0 * m.J_u, rel=1e-12, abs=1e-12)
+    assert m.J_du >= 0.0 and compute_metrics(doubled).J_du == pytest.approx(4.0 * m.J_du, rel=1e-12, abs=1e-12)
+    held = make_log(log.states, np.broadcast_to(log.controls[:1], log.controls.shape).copy(), goal=log.goal, dt=log.dt)
+    assert compute_metrics(held).J_du == 0.0  # a constant command has no rate

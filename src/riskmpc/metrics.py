@@ -7,6 +7,9 @@ Table 1 of the paper, with ``K`` the number of decisions (``log.steps``), ``dt``
 * ``J_IAE = sum_{k=0..K} ||e_k||_1 dt`` -- integral of the absolute error (the paper's ``e_k1``).
 * ``L = sum_{k=0..K-1} ||p_{k+1} - p_k||_2`` -- length (m) of the robot's true path.
 * ``J_u = sum_{k=0..K-1} u_k^T u_k dt`` -- control energy of the applied commands (34).
+* ``J_du = sum_{k=1..K-1} ((u_k - u_{k-1}) / dt)^T ((u_k - u_{k-1}) / dt) dt`` -- beyond Table 1: the energy
+  of the command rate, which J_u does not see (a planner whose command jumps between 0 and v_max at every
+  step can have the J_u of one that holds v_max / sqrt(2)); for a robot's drives, chatter is wear.
 * ``d_min = min_{k,j} d_k^(j)`` -- the paper's distance ``d_k^(j)`` is taken as the *surface clearance*
   between the robot disc and obstacle j (centre distance minus both radii; for static obstacles the
   distance to their boundary minus the robot radius), i.e. ``log.clearance`` (m); ``d_min < 0`` is an overlap.
@@ -80,6 +83,7 @@ class EpisodeMetrics:
     fallback_count: int
     status_counts: dict[str, int] = field(default_factory=dict)
     outcome: str = "timeout"
+    J_du: float = 0.0  # sum_k ||u_k - u_{k-1}||^2 / dt over K - 1 command changes (beyond Table 1)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary: Table 1 keys first, then extras; NaN and +-inf become ``None``."""
@@ -90,6 +94,7 @@ class EpisodeMetrics:
             "J_u": _json_float(self.J_u),
             "d_min": _json_float(self.d_min),
             "C_bar": _json_float(self.C_bar),
+            "J_du": _json_float(self.J_du),
             "final_position": [_json_float(v) for v in self.final_position],
             "goal_position": [_json_float(v) for v in self.goal_position],
             "final_goal_distance": _json_float(self.final_goal_distance),
@@ -190,6 +195,8 @@ def compute_metrics(log: EpisodeLog) -> EpisodeMetrics:
 
     u = np.asarray(log.controls, dtype=float)
     j_u = float(np.sum(u * u) * dt)
+    du = np.diff(u, axis=0)
+    j_du = float(np.sum(du * du) / dt)
 
     clearance = np.asarray(log.clearance, dtype=float)
     finite_or_inf = clearance[~np.isnan(clearance)]
@@ -231,6 +238,7 @@ def compute_metrics(log: EpisodeLog) -> EpisodeMetrics:
         fallback_count=int(status_counts.get("fallback", 0)),
         status_counts=status_counts,
         outcome=str(log.outcome),
+        J_du=j_du,
     )
 
 
@@ -264,6 +272,7 @@ def format_final_metrics(m: EpisodeMetrics) -> str:
         line("Integral absolute error J_IAE", _num(m.J_IAE)),
         line("Trajectory length L", _num(m.L)),
         line("Control energy J_u", _num(m.J_u)),
+        line("Control rate energy J_du", _num(m.J_du)),
         line("Minimum clearance d_min", _num(m.d_min)),
         line("Average predictive risk C_bar", _num(m.C_bar)),
         line("Final position", f"({_num(fx, '.3f')}, {_num(fy, '.3f')})"),

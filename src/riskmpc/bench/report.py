@@ -35,6 +35,7 @@ _LABELS = {
     "J_ISE": "J_ISE",
     "J_IAE": "J_IAE",
     "J_u": "J_u",
+    "J_du": "J_du",
     "d_min": "d_min [m]",
     "C_bar": "C_bar",
     "solve_p50_ms": "solve p50 [ms]",
@@ -100,7 +101,7 @@ def format_markdown(summary: dict[str, Any], suite_description: str = "") -> str
         "",
         f"## Metrics (means, {conf} % bootstrap intervals)",
         "",
-        "Time to goal, L, J_ISE, J_IAE and J_u over the successful episodes; d_min, C_bar and solve times"
+        "Time to goal, L, J_ISE, J_IAE, J_u and J_du over the successful episodes; d_min, C_bar and solve times"
         " (per-episode p50/p99) over all episodes.",
         "",
         "| planner | " + " | ".join(_LABELS[k] for k in METRICS) + " |",

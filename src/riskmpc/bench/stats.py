@@ -9,7 +9,7 @@
 * Paired differences between two planners use the seeds both ran (the same episodes): the mean of the
   per-seed differences a - b with a bootstrap interval over seeds (rates: differences of 0/1 outcomes).
 
-Which episodes enter a metric: time to goal, path length L, J_ISE, J_IAE and J_u are averaged over the
+Which episodes enter a metric: time to goal, path length L, J_ISE, J_IAE, J_u and J_du are averaged over the
 *successful* episodes only (an episode cut short by a collision has a shorter path and smaller integrals,
 which is not better); d_min, C_bar and the per-episode solve-time percentiles (p50, p99 of the solve times
 of one episode, in ms) over all episodes.
@@ -40,9 +40,9 @@ __all__ = [
 
 Z95 = 1.959963984540054
 METRICS: tuple[str, ...] = (
-    "time_to_goal", "L", "J_ISE", "J_IAE", "J_u", "d_min", "C_bar", "solve_p50_ms", "solve_p99_ms",
+    "time_to_goal", "L", "J_ISE", "J_IAE", "J_u", "J_du", "d_min", "C_bar", "solve_p50_ms", "solve_p99_ms",
 )
-SUCCESS_ONLY = frozenset({"time_to_goal", "L", "J_ISE", "J_IAE", "J_u"})
+SUCCESS_ONLY = frozenset({"time_to_goal", "L", "J_ISE", "J_IAE", "J_u", "J_du"})
 RATES = ("success", "collision", "timeout")
 
 
@@ -160,6 +160,7 @@ def episode_values(record: EpisodeRecord) -> dict[str, float | None]:
         "J_ISE": m.get("J_ISE"),
         "J_IAE": m.get("J_IAE"),
         "J_u": m.get("J_u"),
+        "J_du": m.get("J_du"),  # absent from results stored before it existed: None
         "d_min": m.get("d_min"),
         "C_bar": m.get("C_bar"),
         "solve_p50_ms": solve.get("p50"),
