@@ -236,7 +236,7 @@ def ocp_expressions(cfg: PlannerConfig, lay: _Layout, window: Any, local_map: bo
     """The stage NLP of ``lay`` (IPOPT layout) rewritten stage by stage, from the NLP's own term builders.
 
     ``local_map``: the map term reads a patch of the window's table, the 2 x 2 nodes of the window cell that
-    holds the stage's linearisation point (``stage_parameters`` with ``positions``), instead of the whole
+    holds the stage's linearisation point (``stage_parameters`` with ``patches``), instead of the whole
     table. The bilinear interpolant is the same there (value, gradient and Hessian), so a real-time iteration,
     which evaluates the stage functions at the linearisation point only, builds the same QP; the parameters
     shrink from ~3400 to ~150 doubles per stage, which acados copies into each of the 9 functions of every
