@@ -329,7 +329,7 @@ class _Ocp:
         self.local_map = mode == "rti"
         n, ns = lay.n, lay.ns
         self.nx, self.nu = 7 + ns, 2 + ns
-        ocp, self.np_stage = self._ocp(cfg, lay, window, mode)
+        ocp, self.np_stage = self._ocp(cfg, lay, window, mode, self.local_map)
         key = self._key(ocp)
         self.key = key
         cache = codegen_cache_dir(cfg) / f"acados_{key}"
@@ -416,13 +416,13 @@ class _Ocp:
 
     # ------------------------------------------------------------------ formulation
     @staticmethod
-    def _ocp(cfg: PlannerConfig, lay: _Layout, window: Any, mode: str) -> tuple[Any, int]:
+    def _ocp(cfg: PlannerConfig, lay: _Layout, window: Any, mode: str, local_map: bool) -> tuple[Any, int]:
         template = _template()
         sc = cfg.solver
         n, ns = lay.n, lay.ns
         nx, nu = 7 + ns, 2 + ns
         tw, dt = cfg.tau_w, cfg.dt
-        e = ocp_expressions(cfg, lay, window, local_map=mode == "rti")
+        e = ocp_expressions(cfg, lay, window, local_map=local_map)
         x, u, p = e.x, e.u, e.p
         model = template.AcadosModel()
         model.name = "riskmpc"

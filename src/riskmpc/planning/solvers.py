@@ -354,8 +354,7 @@ class ReachWindow:
         """(origin = node 0 in world coordinates (m), table (nodes, nodes) indexed [iy, ix]) for ``data``."""
         r = self.cfg.risk
         ix0, iy0, wx0, wy0 = self.corner(data)
-        ax = np.asarray(self.h * np.arange(self.nodes), dtype=float)
-        table = map_gaussian_nodes(wx0 + ax, wy0 + ax, data, self.cfg)
+        table = map_gaussian_nodes(wx0 + self.axis, wy0 + self.axis, data, self.cfg)
         if r.alpha:
             table += r.alpha * self._occupancy(data, ix0, iy0)
         return (wx0, wy0), table
