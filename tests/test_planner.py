@@ -228,3 +228,40 @@ def test_scan_points_are_the_hits_off_the_tracks():
     sel, rad = thin_points(xy, np.array([0.0, 0.5, 0.0, 0.0]), np.zeros(2), radius=2.5, max_points=2, spacing=0.3)
     np.testing.assert_allclose(sel, [[0.0, 1.1], [0.0, 2.0]])
     np.testing.assert_allclose(rad, [0.5, 0.0])
+
+
+def _thin_reference(points, radii, center, radius, max_points, spacing):
+    """The greedy thinning written out point by point: candidates by surface distance (ties: input order),
+    each taken unless a taken one lies strictly closer than ``spacing``."""
+    d = [float(np.hypot(p[0] - center[0], p[1] - center[1])) - float(r) for p, r in zip(points, radii, strict=True)]
+    order = sorted((i for i in range(len(d)) if d[i] <= radius), key=lambda i: d[i])
+    taken: list[int] = []
+    for i in order:
+        if len(taken) >= max_points:
+            break
+        if all(np.hypot(points[i][0] - points[j][0], points[i][1] - points[j][1]) >= spacing for j in taken):
+            taken.append(i)
+    return taken
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    n=st.integers(0, 40),
+    lattice=st.booleans(),
+    seed=st.integers(0, 2**31 - 1),
+    radius=st.floats(0.0, 6.0),
+    max_points=st.integers(0, 12),
+    spacing=st.sampled_from([0.2, 0.3, 0.4, 0.5657]),
+)
+def test_thin_points_matches_the_greedy_rule(n, lattice, seed, radius, max_points, spacing):
+    from riskmpc.planning.planner import thin_points
+
+    rng = np.random.default_rng(seed)
+    # lattice points (cell centres, 0.2 m apart) put many pairs exactly at the spacing and many equal distances
+    xy = (rng.integers(0, 20, (n, 2)) + 0.5) * 0.2 if lattice else rng.uniform(0.0, 4.0, (n, 2))
+    radii = rng.choice([0.0, 0.1, 0.1414], n)
+    center = rng.uniform(0.0, 4.0, 2)
+    sel, rad = thin_points(xy, radii, center, radius=radius, max_points=max_points, spacing=spacing)
+    want = _thin_reference(xy, radii, center, radius, max_points, spacing)
+    np.testing.assert_array_equal(sel, xy[want].reshape(-1, 2))
+    np.testing.assert_array_equal(rad, radii[want])

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numba
 import numpy as np
 from pydantic import ValidationError
 
@@ -59,6 +60,7 @@ class OccupancyGridMap:
         self._d_hit = logit(cfg.p_hit) - self._l0
         self._d_free = logit(cfg.p_free) - self._l0
         self._l = np.full((self._ny, self._nx), self._l0)
+        self._mark = np.zeros(self._ny * self._nx, dtype=np.uint8)  # scratch of ``update``
 
     # ------------------------------------------------------------------ geometry
     @property
@@ -127,7 +129,7 @@ class OccupancyGridMap:
         self._l.fill(self._l0)
 
     def update(self, scan: RangeScan) -> None:
-        """Apply eq. (15) for one scan (vectorised over beams).
+        """Apply eq. (15) for one scan (compiled with numba: ``_apply_scan``).
 
         Each beam from ``scan.pose`` at world angle heading + angle is sampled at spacing <= res / 2 from
         its origin up to (not including) its reading min(range, max_range); the sampled cells are "free".
@@ -137,63 +139,12 @@ class OccupancyGridMap:
             raise ValueError(f"scan must be a riskmpc.types.RangeScan, got {type(scan).__name__}")
         x, y, heading = (float(v) for v in scan.pose)
         theta = heading + scan.angles
-        reading = np.minimum(scan.ranges, scan.max_range)
-        cos, sin = np.cos(theta), np.sin(theta)
-        res = self._res
-        # samples t_j = j / 2 cells (spacing res / 2) along each beam with t_j < reading / res: the first
-        # ceil(2 reading / res) of them (j / 2 < r <=> j < 2 r, exact in binary), on a (beams, longest) array
-        # whose samples past a beam's count are marked in a spare last cell (the beams are nearly all of one
-        # length: no ragged bookkeeping)
-        counts = np.ceil(2.0 * (reading / res)).astype(np.intp)
-        ncells = self._nx * self._ny
-        free = np.zeros(ncells + 1, dtype=bool)
-        longest = int(counts.max()) if counts.size else 0
-        if longest:
-            j = np.arange(longest)
-            t = j * 0.5  # (S,) cells
-            cx, cy = (x - self._origin[0]) / res, (y - self._origin[1]) / res
-            gx = cos[:, None] * t
-            gx += cx
-            gy = sin[:, None] * t
-            gy += cy
-            valid = j[None, :] < counts[:, None]  # (B, S)
-            # each beam's samples run monotonically from its origin to its last one (j = count - 1): when all
-            # of these end points lie inside the grid, so does every sample
-            rows = np.flatnonzero(counts)
-            last = counts[rows] - 1
-            ex, ey = gx[rows, last], gy[rows, last]
-            nx, ny = self._nx, self._ny
-            if (0 <= cx < nx and 0 <= cy < ny and ex.min() >= 0 and ex.max() < nx and ey.min() >= 0
-                    and ey.max() < ny):
-                # floor(g) in [0, n) <=> g in [0, n), and for g >= 0 truncation is the floor
-                flat = gy.astype(np.intp)
-                flat *= nx
-                flat += gx.astype(np.intp)
-                free[np.where(valid, flat, ncells)] = True
-            else:
-                free[self._flat(gx, gy, valid)] = True
-        free = free[:ncells]
-        hits = reading < scan.max_range
-        hit = np.zeros(ncells, dtype=bool)
-        if np.any(hits):
-            hx = x + reading[hits] * cos[hits]
-            hy = y + reading[hits] * sin[hits]
-            hit[self._flat((hx - self._origin[0]) / res, (hy - self._origin[1]) / res)] = True
-        free &= ~hit
-        flat = self._l.reshape(-1)
-        np.add(flat, self._d_free, out=flat, where=free)  # a masked add: no gather of the selected cells
-        np.add(flat, self._d_hit, out=flat, where=hit)
-        np.clip(self._l, self._cfg.l_min, self._cfg.l_max, out=self._l)
-
-    def _flat(self, gx: np.ndarray, gy: np.ndarray, keep: np.ndarray | None = None) -> np.ndarray:
-        """Flat indices iy * nx + ix of the cells containing the points at grid coordinates (gx, gy) (in cells
-        from the origin) that lie inside the grid and, if given, where ``keep`` (repeats kept: the callers mark
-        boolean masks, where a repeat costs nothing and sorting them out would cost a sort)."""
-        # floor(g) in [0, n) <=> g in [0, n), and for g >= 0 truncation is the floor
-        ok = (gx >= 0) & (gx < self._nx) & (gy >= 0) & (gy < self._ny)
-        if keep is not None:
-            ok &= keep
-        return gy[ok].astype(np.intp) * self._nx + gx[ok].astype(np.intp)
+        # the beam directions from NumPy (its cos and sin), the sampling and marking compiled: one pass over
+        # the samples instead of a dozen over a (beams, samples) array
+        _apply_scan(self._l.reshape(-1), self._mark, x, y, np.cos(theta), np.sin(theta),
+                    np.ascontiguousarray(scan.ranges),
+                    scan.max_range, self._origin[0], self._origin[1], self._res, self._nx, self._ny,
+                    self._d_free, self._d_hit, self._cfg.l_min, self._cfg.l_max)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -222,6 +173,56 @@ class OccupancyGridMap:
             lo = logit(np.clip(grid.probabilities, 1e-12, 1.0 - 1e-12))
         out._l = np.clip(np.asarray(lo, dtype=float).reshape(ny, nx), new_cfg.l_min, new_cfg.l_max)
         return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _apply_scan(l: np.ndarray, mark: np.ndarray, x: float, y: float, cos: np.ndarray, sin: np.ndarray,
+                ranges: np.ndarray, max_range: float, ox: float, oy: float, res: float, nx: int, ny: int,
+                d_free: float, d_hit: float, l_min: float, l_max: float) -> None:  # pragma: no cover - compiled
+    """Eq. (15) for one scan on the flat log-odds ``l`` (ny nx,), in place: ``OccupancyGridMap.update``'s
+    rule. Beam b is sampled at t_j = j / 2 cells from its origin, j < ceil(2 reading / res), reading =
+    min(range, max_range); a sample inside the grid marks its cell free; a reading below ``max_range`` marks
+    its end point's cell hit (hit wins). Each marked cell then gets its one increment and the clamp.
+    ``mark`` (ny nx,) is zero on entry and on return (scratch kept between scans: no allocation of the grid)."""
+    cx = (x - ox) / res
+    cy = (y - oy) / res
+    nb = ranges.shape[0]
+    counts = np.empty(nb, dtype=np.intp)
+    total = nb
+    for b in range(nb):
+        counts[b] = int(math.ceil(2.0 * (min(ranges[b], max_range) / res)))
+        total += counts[b]
+    touched = np.empty(total, dtype=np.intp)  # cells marked, each once
+    nt = 0
+    for b in range(nb):
+        c, s = cos[b], sin[b]
+        for j in range(counts[b]):
+            t = j * 0.5
+            gx = c * t + cx
+            gy = s * t + cy
+            # floor(g) in [0, n) <=> g in [0, n), and for g >= 0 truncation is the floor
+            if gx >= 0.0 and gx < nx and gy >= 0.0 and gy < ny:
+                f = int(gy) * nx + int(gx)
+                if mark[f] == 0:
+                    mark[f] = 1
+                    touched[nt] = f
+                    nt += 1
+    for b in range(nb):
+        r = ranges[b]
+        if r < max_range:
+            hx = (x + r * cos[b] - ox) / res
+            hy = (y + r * sin[b] - oy) / res
+            if hx >= 0.0 and hx < nx and hy >= 0.0 and hy < ny:
+                f = int(hy) * nx + int(hx)
+                if mark[f] == 0:
+                    touched[nt] = f
+                    nt += 1
+                mark[f] = 2
+    for i in range(nt):
+        f = touched[i]
+        v = l[f] + (d_hit if mark[f] == 2 else d_free)
+        l[f] = min(max(v, l_min), l_max)  # every other cell is inside [l_min, l_max] already
+        mark[f] = 0
 
 
 def _points(name: str, value: Any) -> FloatArray:

@@ -17,9 +17,10 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
+import numba
 import numpy as np
 
-from riskmpc.config import PlannerConfig
+from riskmpc.config import GridConfig, PlannerConfig
 from riskmpc.mapping.occupancy import OccupancyGridMap
 from riskmpc.planning.problem import COST_TERMS, ProblemData, costs_and_risk
 from riskmpc.planning.solvers import (
@@ -163,20 +164,33 @@ def thin_points(
     if max_points == 0 or points.shape[0] == 0:
         return np.zeros((0, 2)), np.zeros(0)
     d = np.hypot(points[:, 0] - center[0], points[:, 1] - center[1]) - radii
-    keep = np.flatnonzero(d <= radius)
-    keep = keep[np.argsort(d[keep], kind="stable")]
-    pts = points[keep]
-    blocked = np.zeros(keep.size, dtype=bool)
-    chosen: list[int] = []
-    for i in range(keep.size):
-        if blocked[i]:
-            continue
-        chosen.append(i)
-        if len(chosen) >= max_points:
-            break
-        blocked |= np.hypot(pts[:, 0] - pts[i, 0], pts[:, 1] - pts[i, 1]) < spacing
-    idx = keep[np.array(chosen, dtype=int)]
+    idx = _thin(np.ascontiguousarray(points[:, 0]), np.ascontiguousarray(points[:, 1]), d, float(radius),
+                int(max_points), float(spacing))
     return points[idx].reshape(-1, 2), radii[idx]
+
+
+@numba.njit(cache=True, nogil=True)
+def _thin(px: np.ndarray, py: np.ndarray, d: np.ndarray, radius: float, max_points: int, spacing: float
+          ) -> np.ndarray:  # pragma: no cover - compiled
+    """``thin_points``' greedy choice (compiled): the indices of the points with d <= radius in increasing d
+    (stable), each kept unless within ``spacing`` (strictly) of one kept before, at most ``max_points``."""
+    keep = np.flatnonzero(d <= radius)
+    keep = keep[np.argsort(d[keep], kind="mergesort")]
+    chosen = np.empty(min(keep.size, max_points), dtype=np.intp)
+    nc = 0
+    for i in keep:
+        if nc >= max_points:
+            break
+        far = True
+        for c in range(nc):
+            j = chosen[c]
+            if math.hypot(px[i] - px[j], py[i] - py[j]) < spacing:
+                far = False
+                break
+        if far:
+            chosen[nc] = i
+            nc += 1
+    return chosen[:nc]
 
 
 def static_points(
@@ -212,6 +226,22 @@ def static_points(
     pts, _ = thin_points(pts, np.zeros(pts.shape[0]), np.asarray(center, dtype=float), radius=radius,
                          max_points=max_points, spacing=spacing)
     return pts
+
+
+_COMPILED = False
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache, next to the sources) the compiled kernels of a planning step, the
+    occupancy update and the static-point thinning, on trivial inputs: once per process, so that the first
+    ``plan`` of a robot does not wait for the compiler (a second or two on a fresh install)."""
+    global _COMPILED
+    if _COMPILED:
+        return
+    grid = OccupancyGridMap(GridConfig(size=(1.0, 1.0), resolution=0.5))
+    grid.update(RangeScan(angles=np.zeros(1), ranges=np.ones(1), max_range=2.0, pose=np.array([0.5, 0.5, 0.0])))
+    thin_points(np.zeros((1, 2)), np.zeros(1), np.zeros(2), radius=1.0, max_points=1, spacing=0.1)
+    _COMPILED = True
 
 
 def perceive(
@@ -264,6 +294,7 @@ class Planner:
         self.predictor = predictor if predictor is not None else make_predictor(cfg)
         self.solver = solver if solver is not None else make_solver(cfg)
         self.grid = OccupancyGridMap(cfg.grid)
+        compile_kernels()
         #: the problem data (33) of the latest ``plan`` (its state, prediction, static points and grid), for
         #: diagnostics and for running another solver on the same problem (``riskmpc bench-speed``)
         self.last_problem: ProblemData | None = None
