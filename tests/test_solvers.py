@@ -85,6 +85,35 @@ def test_clip_controls_always_within_limits(seed, v0, w0):
     _check_limits(cfg, x0, uc, xs)
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 20), st.sampled_from([0.05, 0.15, 0.2]))
+def test_clip_controls_single_plan_is_the_batch_and_the_simulator_step(seed, n, dt):
+    """The compiled single-plan rollout, the NumPy batch rollout and ``riskmpc.dynamics.step`` (noise-free,
+    the controls projected) give the same numbers, bit for bit."""
+    from riskmpc.dynamics import UnicycleParams, step
+
+    cfg = planner_config(dt=dt)
+    rng = np.random.default_rng(seed)
+    u = rng.normal(0, 2, (n, 2))
+    x0 = rng.normal(0, 2, 5)
+    uc, xs = clip_controls(u, x0, cfg)
+    ub, xb = clip_controls(u[None], x0, cfg)
+    np.testing.assert_array_equal(uc, ub[0])
+    np.testing.assert_array_equal(xs, xb[0])
+    x = x0.copy()
+    for i in range(n):
+        x = step(x, uc[i], cfg.dt, UnicycleParams(cfg.tau_v, cfg.tau_w))
+        np.testing.assert_array_equal(x, xs[i + 1])
+
+
+def test_clip_controls_names_bad_shapes():
+    cfg = planner_config()
+    with pytest.raises(ValueError, match="controls"):
+        clip_controls(np.zeros((3, 3)), np.zeros(5), cfg)
+    with pytest.raises(ValueError, match="x0"):
+        clip_controls(np.zeros((3, 2)), np.zeros(4), cfg)
+
+
 def test_slot_capacity_levels():
     from riskmpc.planning.solvers import slot_capacity
 

@@ -71,6 +71,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, cast
 
 import casadi as ca
+import numba
 import numpy as np
 
 from riskmpc.config import PlannerConfig
@@ -180,8 +181,10 @@ def clip_controls(controls: FloatArray, x0: FloatArray, cfg: PlannerConfig) -> t
     w_cmd in [-w_max, w_max] and the angular acceleration (w_{i+1} - w_i)/dt = (w_cmd - w_i)/tau_w in
     [-a_max, a_max]. Returns (clipped controls, states (..., N+1, 5))."""
     u = np.array(controls, dtype=float, copy=True)
+    if u.ndim < 2 or u.shape[-1] != 2 or np.ndim(x0) < 1 or np.shape(x0)[-1] != 5:
+        raise ValueError(f"clip_controls needs controls (..., N, 2) and x0 (..., 5), got {u.shape} and {np.shape(x0)}")
     if u.ndim == 2 and np.ndim(x0) == 1:
-        return _clip_single(u, np.asarray(x0, dtype=float), cfg)
+        return _clip_single(u, np.ascontiguousarray(x0, dtype=float), cfg)
     if u.ndim > 2 and np.ndim(x0) == 1:
         lead, n = u.shape[:-2], u.shape[-2]
         flat = u.reshape(-1, n, 2)
@@ -244,21 +247,28 @@ def _clip_batch(u: FloatArray, x0: FloatArray, cfg: PlannerConfig, states: Float
 
 
 def _clip_single(u: FloatArray, x0: FloatArray, cfg: PlannerConfig) -> tuple[FloatArray, FloatArray]:
-    """``clip_controls`` for one sequence (N, 2), in scalar arithmetic (the same operations as eq. (4) in
-    ``riskmpc.dynamics.step``; NumPy per-call overhead dominates at this size)."""
-    n = u.shape[0]
-    dt, tv, tw = cfg.dt, cfg.tau_v, cfg.tau_w
-    span = tw * cfg.angular_accel_max
-    v_lo, v_hi, w_max = cfg.v_min, cfg.v_max, cfg.w_max
-    X, Y, psi, v, w = (float(a) for a in x0)
-    rows = [[X, Y, psi, v, w]]
-    uu = u.tolist()
-    for i in range(n):
-        vc = min(max(uu[i][0], v_lo), v_hi)
+    """``clip_controls`` for one sequence (N, 2), in place on ``u`` (a copy already), compiled (``_rollout``;
+    NumPy's per-call cost would dominate at this size)."""
+    states = np.empty((u.shape[0] + 1, 5))
+    _rollout(u, x0, states, cfg.dt, cfg.tau_v, cfg.tau_w, cfg.tau_w * cfg.angular_accel_max, cfg.v_min, cfg.v_max,
+             cfg.w_max)
+    return u, states
+
+
+@numba.njit(cache=True, nogil=True)
+def _rollout(u: np.ndarray, x0: np.ndarray, states: np.ndarray, dt: float, tv: float, tw: float, span: float,
+             v_lo: float, v_hi: float, w_max: float) -> None:  # pragma: no cover - compiled
+    """The projection of ``clip_controls`` along the rollout of eq. (4) for one sequence u (N, 2), in place,
+    and its states (N+1, 5), in scalar arithmetic: the operations and their order of ``riskmpc.dynamics.step``
+    (libm's cos and sin, no fused multiply-adds)."""
+    X, Y, psi, v, w = x0[0], x0[1], x0[2], x0[3], x0[4]
+    states[0, 0], states[0, 1], states[0, 2], states[0, 3], states[0, 4] = X, Y, psi, v, w
+    for i in range(u.shape[0]):
+        vc = min(max(u[i, 0], v_lo), v_hi)
         lo = max(-w_max, w - span)
         hi = max(min(w_max, w + span), lo)
-        wc = min(max(uu[i][1], lo), hi)
-        uu[i][0], uu[i][1] = vc, wc
+        wc = min(max(u[i, 1], lo), hi)
+        u[i, 0], u[i, 1] = vc, wc
         X, Y, psi, v, w = (
             X + dt * v * math.cos(psi),
             Y + dt * v * math.sin(psi),
@@ -266,8 +276,7 @@ def _clip_single(u: FloatArray, x0: FloatArray, cfg: PlannerConfig) -> tuple[Flo
             v + dt * (-v / tv + vc / tv),
             w + dt * (-w / tw + wc / tw),
         )
-        rows.append([X, Y, psi, v, w])
-    return np.array(uu, dtype=float).reshape(n, 2), np.array(rows, dtype=float)
+        states[i + 1, 0], states[i + 1, 1], states[i + 1, 2], states[i + 1, 3], states[i + 1, 4] = X, Y, psi, v, w
 
 
 def reach_bound(x0: FloatArray, cfg: PlannerConfig) -> float:
