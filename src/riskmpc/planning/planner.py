@@ -233,8 +233,9 @@ _COMPILED = False
 
 def compile_kernels() -> None:
     """Compile (or load from numba's cache, next to the sources) the compiled kernels of a planning step (the
-    occupancy update, the static-point thinning, the single-plan rollout) on trivial inputs, once per process:
-    the first ``plan`` of a robot does not wait for the compiler (about 5 s on a fresh install)."""
+    occupancy update, the static-point thinning, the single-plan rollout, the CV filter's weights) on trivial
+    inputs, once per process: the first ``plan`` of a robot does not wait for the compiler (about 5 s on a
+    fresh install)."""
     global _COMPILED
     if _COMPILED:
         return
@@ -242,6 +243,7 @@ def compile_kernels() -> None:
     grid.update(RangeScan(angles=np.zeros(1), ranges=np.ones(1), max_range=2.0, pose=np.array([0.5, 0.5, 0.0])))
     thin_points(np.zeros((1, 2)), np.zeros(1), np.zeros(2), radius=1.0, max_points=1, spacing=0.1)
     clip_controls(np.zeros((1, 2)), np.zeros(5), PlannerConfig())
+    ConstantVelocityPredictor()._weights(np.array([0.0, 0.1]))
     _COMPILED = True
 
 

@@ -1197,7 +1197,8 @@ class _GradientSolver:
             rank = np.hypot(cand[..., 0] - ref[:, 0:1], cand[..., 1] - ref[:, 1:2]) - thresh
             rank = np.where(live, rank, np.inf)
             order = np.argsort(rank, axis=1, kind="stable")[:, : lay.kc]  # (N, <= kc)
-            picked = np.isfinite(np.take_along_axis(rank, order, axis=1))
+            # the first min(kc, live count) of a row's order are its live candidates (rank +inf sorts last)
+            picked = np.arange(order.shape[1])[None, :] < np.count_nonzero(live, axis=1)[:, None]
             self._dropped = int(np.count_nonzero(live)) - int(np.count_nonzero(picked))
             order = np.where(picked, order, j + m)
             order.sort(axis=1)  # stable slots: ascending candidate index

@@ -10,8 +10,10 @@ The position block of Sigma is the prediction covariance of (14)/(20).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
+import numba
 import numpy as np
 
 from riskmpc.prediction.base import group_by_stamps
@@ -101,32 +103,9 @@ class ConstantVelocityPredictor:
         prior is the first position (variance r) at rest (variance initial_speed_std^2). O(n): the gains
         forward, then the weights backwards through the products of (I - K H) F (scalar arithmetic: at these
         sizes NumPy's per-call cost would dominate)."""
-        n = times.size
-        r = self.position_noise**2
-        q = self.accel_noise
-        a, b, c = r, 0.0, self.initial_speed_std**2
-        gains: list[tuple[float, float, float]] = []  # (h, ka, kb) of steps 1 .. n-1
-        for h in np.diff(times).tolist():
-            a, b, c = a + 2 * h * b + h * h * c + q * h**3 / 3, b + h * c + q * h * h / 2, c + q * h
-            s_ = a + r
-            ka, kb = a / s_, b / s_
-            gains.append((h, ka, kb))
-            a, b, c = (1 - ka) * a, (1 - ka) * b, c - kb * b
-        # x_k = A_k x_{k-1} + K_k z_k with A_k = (I - K_k H) F_k, x_0 = (z_0, 0): the weight of z_k in x_{n-1}
-        # is A_{n-1} ... A_{k+1} K_k, accumulated backwards in O(n) (M = the product so far, 2x2)
-        m00, m01, m10, m11 = 1.0, 0.0, 0.0, 1.0
-        wp = [0.0] * n
-        wv = [0.0] * n
-        for k in range(n - 1, 0, -1):
-            h, ka, kb = gains[k - 1]
-            wp[k] = m00 * ka + m01 * kb
-            wv[k] = m10 * ka + m11 * kb
-            # M <- M A_k, A_k = [[1 - ka, (1 - ka) h], [-kb, 1 - kb h]]
-            a00, a01, a10, a11 = 1 - ka, (1 - ka) * h, -kb, 1 - kb * h
-            m00, m01, m10, m11 = (m00 * a00 + m01 * a10, m00 * a01 + m01 * a11,
-                                  m10 * a00 + m11 * a10, m10 * a01 + m11 * a11)
-        wp[0], wv[0] = m00, m10
-        return np.array(wp), np.array(wv), (a, b, c)
+        wp, wv, cov = _filter_weights(np.ascontiguousarray(times, dtype=np.float64), self.position_noise**2,
+                                      float(self.accel_noise), self.initial_speed_std**2)
+        return wp, wv, (float(cov[0]), float(cov[1]), float(cov[2]))
 
     def predict(self, tracks: Sequence[Track], horizon: int, dt: float, now: float | None = None) -> Prediction:
         """Means and covariances at now + i dt, i = 1..horizon. Propagating (9) with Q_eta step by step equals
@@ -190,3 +169,38 @@ class StaticPredictor:
             dt=dt,
             sources=(self.name,) * j,
         )
+
+
+@numba.njit(cache=True, nogil=True)
+def _filter_weights(times: np.ndarray, r: float, q: float, c0: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """``ConstantVelocityPredictor._weights`` (compiled scalar arithmetic): the weights (n,), (n,) of the
+    observed positions in the filtered position and velocity, and the final covariance [a, b, c]; r the
+    position variance, q the acceleration noise, c0 the initial speed variance."""
+    n = times.size
+    a, b, c = r, 0.0, c0
+    gains = np.empty((max(n - 1, 0), 3))  # (h, ka, kb) of steps 1 .. n-1
+    for k in range(1, n):
+        h = times[k] - times[k - 1]
+        # math.pow(h, 3.0): Python's h**3 (libm's pow), not numba's h * h * h
+        a, b, c = a + 2 * h * b + h * h * c + q * math.pow(h, 3.0) / 3, b + h * c + q * h * h / 2, c + q * h
+        s_ = a + r
+        ka, kb = a / s_, b / s_
+        gains[k - 1, 0], gains[k - 1, 1], gains[k - 1, 2] = h, ka, kb
+        a, b, c = (1 - ka) * a, (1 - ka) * b, c - kb * b
+    # x_k = A_k x_{k-1} + K_k z_k with A_k = (I - K_k H) F_k, x_0 = (z_0, 0): the weight of z_k in x_{n-1}
+    # is A_{n-1} ... A_{k+1} K_k, accumulated backwards in O(n) (M = the product so far, 2x2)
+    m00, m01, m10, m11 = 1.0, 0.0, 0.0, 1.0
+    wp = np.zeros(n)
+    wv = np.zeros(n)
+    for k in range(n - 1, 0, -1):
+        h, ka, kb = gains[k - 1, 0], gains[k - 1, 1], gains[k - 1, 2]
+        wp[k] = m00 * ka + m01 * kb
+        wv[k] = m10 * ka + m11 * kb
+        # M <- M A_k, A_k = [[1 - ka, (1 - ka) h], [-kb, 1 - kb h]]
+        a00, a01, a10, a11 = 1 - ka, (1 - ka) * h, -kb, 1 - kb * h
+        m00, m01, m10, m11 = (m00 * a00 + m01 * a10, m00 * a01 + m01 * a11,
+                              m10 * a00 + m11 * a10, m10 * a01 + m11 * a11)
+    if n:
+        wp[0], wv[0] = m00, m10
+    return wp, wv, np.array([a, b, c])
