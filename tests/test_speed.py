@@ -17,7 +17,7 @@ from riskmpc.config import load_config, planner_config
 from riskmpc.mapping.risk_map import risk_map
 from riskmpc.planning import risk as rk
 from riskmpc.planning.planner import Planner
-from riskmpc.planning.problem import MapRiskTable, ProblemData, map_gaussian_nodes, map_risk_exact
+from riskmpc.planning.problem import MapRiskTable, ProblemData, map_gaussian_nodes, map_risk_exact, safety_violation
 from riskmpc.planning.solvers import (
     FatropSolver,
     IpoptSolver,
@@ -286,11 +286,12 @@ def test_time_limited_fallback_brakes_when_the_plans_drive_into_an_obstacle():
     _, x_go = clip_controls(forward, x0, cfg)
     guess = Guess(controls=forward, states=x_go)
     blocked = data(1.5)
-    states, controls, how = solver._best_rollout(blocked, guess, forward.copy())
+    states, controls, how, slack = solver._best_rollout(blocked, guess, forward.copy())
     assert how == "brake" and np.all(controls[:, 0] == 0.0) and np.all(controls[:, 1] == 0.0)
     assert evaluate_costs(states[None], controls[None], blocked, cfg)["safety"][0] == 0.0
+    np.testing.assert_array_equal(slack, safety_violation(states[None], blocked, cfg)[0])  # the winner's slack
     assert evaluate_costs(x_go[None], forward[None], blocked, cfg)["safety"][0] > 0.0
-    _, _, how = solver._best_rollout(data(30.0), guess, None)
+    _, _, how, _ = solver._best_rollout(data(30.0), guess, None)
     assert how == "warm start"
 
 

@@ -711,9 +711,8 @@ class AcadosSolver(_GradientSolver):
             if not slack.size or float(slack.max()) <= guard:
                 break
         if ok and finite and slack.size and float(slack.max()) > guard:
-            states, controls, how = self._best_rollout(data, guess, controls, states)
+            states, controls, how, slack = self._best_rollout(data, guess, controls, states)
             status = f"{status}; best rollout ({how})"
-            slack = safety_violation(states[None], data, cfg)[0]
         elapsed = time.perf_counter() - t0 - t_build
         # "rollout": the plan is clip_controls' rollout of its controls from x0 (the planner does not project
         # it again: the projection is idempotent)

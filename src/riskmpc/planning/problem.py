@@ -269,9 +269,10 @@ def evaluate_costs(
     data: ProblemData,
     cfg: PlannerConfig,
     map_table: MapRiskTable | None = None,
+    slacks: FloatArray | None = None,
 ) -> dict[str, FloatArray]:
     """The exact per-term costs of ``costs_and_risk`` (see there), without the per-step risk."""
-    return costs_and_risk(states, controls, data, cfg, map_table)[0]
+    return costs_and_risk(states, controls, data, cfg, map_table, slacks)[0]
 
 
 def costs_and_risk(
@@ -280,6 +281,7 @@ def costs_and_risk(
     data: ProblemData,
     cfg: PlannerConfig,
     map_table: MapRiskTable | None = None,
+    slacks: FloatArray | None = None,
 ) -> tuple[dict[str, FloatArray], FloatArray]:
     """Exact per-term costs of (26)-(27) for a batch: states (B, N+1, 5), controls (B, N, 2) -> name -> (B,).
 
@@ -289,7 +291,8 @@ def costs_and_risk(
     safety = sum_i (slack_weight s_i + static_slack_weight s'_i), the exact penalty of the safety constraints
     (29)/(30), s_i over the moving obstacles and s'_i over the static points.
 
-    Also returns C^risk_{k+i} of (27) per step, (B, N), as ``aggregate_risk`` (its two sums are shared)."""
+    Also returns C^risk_{k+i} of (27) per step, (B, N), as ``aggregate_risk`` (its two sums are shared).
+    ``slacks``: ``safety_violation(states, data, cfg, split=True)`` when the caller has it already."""
     w = cfg.weights
     q = np.asarray(w.Q)
     p_term = np.asarray(w.P)
@@ -314,7 +317,8 @@ def costs_and_risk(
         "risk": w.risk * obstacles.sum(axis=1),
         "map": w.risk * w.map * cells.sum(axis=1),
         "safety": (np.array([cfg.risk.slack_weight, cfg.risk.static_slack_weight])
-                   * safety_violation(states, data, cfg, split=True).sum(axis=1)).sum(axis=1),
+                   * (safety_violation(states, data, cfg, split=True) if slacks is None else slacks).sum(axis=1)
+                   ).sum(axis=1),
     }
     return out, obstacles + w.map * cells
 

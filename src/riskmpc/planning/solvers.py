@@ -1344,10 +1344,9 @@ class _GradientSolver:
         time_limited = False
         if not (ok and feasible) and (out_of_time or out_of_iter):
             # budget exhausted: the best dynamically feasible rollout of the iterate, the warm start and braking
-            states, controls, how = self._best_rollout(data, guess, controls if finite else None)
+            states, controls, how, slack = self._best_rollout(data, guess, controls if finite else None)
             time_limited, ok, feasible = True, True, True
             status = f"{status}; best rollout ({how})"
-            slack = safety_violation(states[None], data, cfg)[0]
         elif ok and feasible and out_of_time:
             time_limited = True
         return SolveOutput(
@@ -1401,8 +1400,8 @@ class _GradientSolver:
         return np.maximum(0.0, -np.column_stack([g_mov, g_st]))
 
     def _best_rollout(self, data: ProblemData, guess: Guess, controls: FloatArray | None,
-                      states: FloatArray | None = None) -> tuple[FloatArray, FloatArray, str]:
-        """(states, controls, which) of the lowest exact cost (26)-(27) (safety penalty included) among the
+                      states: FloatArray | None = None) -> tuple[FloatArray, FloatArray, str, FloatArray]:
+        """(states, controls, which, slack) of the lowest exact cost (26)-(27) (safety penalty included) among the
         dynamically feasible rollouts of the warm start, the iterate's controls (if finite) and braking, in
         one batched evaluation; ``states``: the rollout of ``controls`` when they are ``clip_controls``' output
         already (not projected again). The next solve warm-starts from the winner, braking included:
@@ -1415,10 +1414,13 @@ class _GradientSolver:
             cands.append(("iterate", *((controls, states) if states is not None else
                                        clip_controls(controls, data.x0, cfg))))
         cands.append(("brake", *brake_plan(data.x0, cfg, self.n)))  # the planner's fallback command
-        terms = evaluate_costs(np.stack([c[2] for c in cands]), np.stack([c[1] for c in cands]), data, cfg)
+        xs = np.stack([c[2] for c in cands])
+        split = safety_violation(xs, data, cfg, split=True)  # (candidates, N, 2)
+        terms = evaluate_costs(xs, np.stack([c[1] for c in cands]), data, cfg, slacks=split)
         costs = np.sum(list(terms.values()), axis=0)  # (candidates,)
-        how, u, x = cands[int(np.argmin(costs))]  # the first of equal costs: plans before braking
-        return x, u, how
+        best = int(np.argmin(costs))  # the first of equal costs: plans before braking
+        how, u, x = cands[best]
+        return x, u, how, split[best].max(axis=1)
 
 
 class IpoptSolver(_GradientSolver):
