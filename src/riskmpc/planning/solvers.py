@@ -299,6 +299,51 @@ def _blur_rows(cells: np.ndarray, width: int, c0: int, n: int | None = None) -> 
     return mat
 
 
+@numba.njit(cache=True, nogil=True)
+def _patch_cells(pos: np.ndarray, wx0: float, wy0: float, axis: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
+    """``ReachWindow.patches``' cells: for positions (M, 2), the lower-left node (ix, iy) of the window cell
+    that holds each (the last node <= the offset from the window origin, as ``np.searchsorted(axis, .,
+    "right") - 1``, clamped to the edge cells), the sorted node columns and rows the patches use, and each
+    patch's first column and row among them (jx, jy)."""
+    m, nodes = pos.shape[0], axis.size
+    last = nodes - 2
+    ix = np.empty(m, dtype=np.intp)
+    iy = np.empty(m, dtype=np.intp)
+    used_x = np.zeros(nodes, dtype=np.bool_)
+    used_y = np.zeros(nodes, dtype=np.bool_)
+    for i in range(m):
+        ix[i] = min(max(np.searchsorted(axis, pos[i, 0] - wx0, side="right") - 1, 0), last)
+        iy[i] = min(max(np.searchsorted(axis, pos[i, 1] - wy0, side="right") - 1, 0), last)
+        used_x[ix[i]] = used_x[ix[i] + 1] = True
+        used_y[iy[i]] = used_y[iy[i] + 1] = True
+    rank_x = np.cumsum(used_x) - 1
+    rank_y = np.cumsum(used_y) - 1
+    cols = np.flatnonzero(used_x)
+    rows = np.flatnonzero(used_y)
+    jx = np.empty(m, dtype=np.intp)
+    jy = np.empty(m, dtype=np.intp)
+    for i in range(m):
+        jx[i] = rank_x[ix[i]]
+        jy[i] = rank_y[iy[i]]
+    return ix, iy, cols, rows, jx, jy
+
+
+@numba.njit(cache=True, nogil=True)
+def _patch_values(sub: np.ndarray, ix: np.ndarray, iy: np.ndarray, jx: np.ndarray, jy: np.ndarray, wx0: float,
+                  wy0: float, axis: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``ReachWindow.patches``' rows [node x, node y, v(ix, iy), v(ix + 1, iy), v(ix, iy + 1), v(ix + 1, iy + 1)]
+    from the values ``sub`` on the used rows x columns."""
+    for i in range(ix.size):
+        a, b = jy[i], jx[i]
+        out[i, 0] = wx0 + axis[ix[i]]
+        out[i, 1] = wy0 + axis[iy[i]]
+        out[i, 2] = sub[a, b]
+        out[i, 3] = sub[a, b + 1]
+        out[i, 4] = sub[a + 1, b]
+        out[i, 5] = sub[a + 1, b + 1]
+
+
 class ReachWindow:
     """The map term's table: R = alpha p~ + beta D + gamma U of (16)-(18) on the nodes of a square window
     around the robot, for the bilinear interpolant of the NLP.
@@ -321,6 +366,9 @@ class ReachWindow:
         self.axis: FloatArray = np.asarray(self.h * np.arange(self.nodes), dtype=np.float64)
         self._kernels: dict[tuple[int, int, int], tuple[FloatArray, int, int]] = {}
         self._axis_blur: dict[int, FloatArray] = {}  # grid axis length -> its (n, n) blur matrix
+        # compile (or load from numba's cache) the patch kernels now, not in the first solve's time budget
+        cells = _patch_cells(np.zeros((1, 2)), 0.0, 0.0, self.axis)
+        _patch_values(np.zeros((2, 2)), *cells[:2], *cells[4:], 0.0, 0.0, self.axis, np.empty((1, 6)))
 
     def _frame(self, data: ProblemData) -> tuple[float, float, float]:
         if data.occupancy is not None:
@@ -381,27 +429,16 @@ class ReachWindow:
         if pos.ndim != 2 or pos.shape[1] != 2 or not np.all(np.isfinite(pos)):
             raise ValueError(f"positions must be a finite (M, 2) array in m, got {np.array2string(pos, threshold=6)}")
         ix0, iy0, wx0, wy0 = self.corner(data)
-        axis, last = self.axis, self.nodes - 2
-        ix = np.minimum(np.maximum(np.searchsorted(axis, pos[:, 0] - wx0, side="right") - 1, 0), last)
-        iy = np.minimum(np.maximum(np.searchsorted(axis, pos[:, 1] - wy0, side="right") - 1, 0), last)
-        # the node columns and rows used, sorted, and where each patch's first one sits among them
-        used = np.zeros((2, self.nodes), dtype=bool)
-        used[0, ix] = used[0, ix + 1] = True
-        used[1, iy] = used[1, iy + 1] = True
-        cols, rows = np.flatnonzero(used[0]), np.flatnonzero(used[1])
-        rank = np.cumsum(used, axis=1) - 1
-        jx, jy = rank[0, ix], rank[1, iy]
+        axis = self.axis
+        # each patch's cell, the node columns and rows the patches use (sorted) and where each patch's first
+        # one sits among them (compiled: integer bookkeeping, a dozen NumPy calls otherwise)
+        ix, iy, cols, rows, jx, jy = _patch_cells(np.ascontiguousarray(pos), wx0, wy0, axis)
         xs, ys = np.asarray(wx0 + axis[cols], dtype=np.float64), np.asarray(wy0 + axis[rows], dtype=np.float64)
         sub = map_gaussian_nodes(xs, ys, data, self.cfg)  # (rows, cols)
         if r.alpha:
             sub += r.alpha * self._occupancy_nodes(data, ix0, iy0, rows, cols)
         out = np.empty((pos.shape[0], 6))
-        out[:, 0] = wx0 + axis[ix]
-        out[:, 1] = wy0 + axis[iy]
-        out[:, 2] = sub[jy, jx]
-        out[:, 3] = sub[jy, jx + 1]
-        out[:, 4] = sub[jy + 1, jx]
-        out[:, 5] = sub[jy + 1, jx + 1]
+        _patch_values(sub, ix, iy, jx, jy, wx0, wy0, axis, out)
         return out
 
     def _occupancy_nodes(self, data: ProblemData, ix0: int, iy0: int, rows: np.ndarray, cols: np.ndarray
