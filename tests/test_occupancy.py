@@ -209,8 +209,9 @@ def _reference_update(m: OccupancyGridMap, s: RangeScan, l: np.ndarray) -> np.nd
 )
 def test_update_is_eq_15_beam_by_beam(pose: tuple[float, float, float], beams: list[tuple[float, float]],
                                        max_range: float, scans: int) -> None:
-    """The vectorised update gives the log-odds of the beam-by-beam reference exactly, for poses inside and
-    outside the grid, beams leaving it, readings at and beyond max_range and zero readings."""
+    """The compiled update gives the log-odds of the beam-by-beam reference exactly, for poses inside and
+    outside the grid, beams leaving it, readings at and beyond max_range and zero readings; the probabilities
+    it keeps (recomputed for the touched cells only) are those of the whole log-odds grid, exactly."""
     m = grid(prior=0.45)
     angles, ranges = (np.array(v) for v in zip(*beams, strict=True))
     s = RangeScan(angles=angles, ranges=ranges, max_range=max_range, pose=np.array(pose))
@@ -219,6 +220,9 @@ def test_update_is_eq_15_beam_by_beam(pose: tuple[float, float, float], beams: l
         expected = _reference_update(m, s, expected)
         m.update(s)
         np.testing.assert_array_equal(m.log_odds, expected)
+        np.testing.assert_array_equal(m.probabilities(), 1.0 / (1.0 + np.exp(-expected)))
+    m.reset()
+    np.testing.assert_array_equal(m.probabilities(), 1.0 / (1.0 + np.exp(-np.full(m.shape, logit(0.45)))))
 
 
 def test_update_ignores_samples_exactly_on_the_far_grid_edges() -> None:

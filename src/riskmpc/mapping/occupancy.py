@@ -61,6 +61,8 @@ class OccupancyGridMap:
         self._d_free = logit(cfg.p_free) - self._l0
         self._l = np.full((self._ny, self._nx), self._l0)
         self._mark = np.zeros(self._ny * self._nx, dtype=np.uint8)  # scratch of ``update``
+        self._touched = np.zeros(self._ny * self._nx + 1, dtype=np.intp)  # scratch: the cells a scan updated
+        self._p = _probability(self._l)  # kept with l: a scan recomputes the cells it touched only
 
     # ------------------------------------------------------------------ geometry
     @property
@@ -111,7 +113,7 @@ class OccupancyGridMap:
     # ------------------------------------------------------------------ read
     def probabilities(self) -> FloatArray:
         """(ny, nx) occupancy probabilities p_k(c) = 1 / (1 + exp(-l_k(c)))."""
-        return 1.0 / (1.0 + np.exp(-self._l))
+        return self._p.copy()
 
     def as_grid(self) -> OccupancyGrid:
         """The map as a frozen ``riskmpc.types.OccupancyGrid``."""
@@ -127,6 +129,7 @@ class OccupancyGridMap:
     def reset(self) -> None:
         """Every cell back to the prior, l(c) = logit(p_0)."""
         self._l.fill(self._l0)
+        self._p = _probability(self._l)
 
     def update(self, scan: RangeScan) -> None:
         """Apply eq. (15) for one scan (compiled with numba: ``_apply_scan``).
@@ -141,10 +144,11 @@ class OccupancyGridMap:
         theta = heading + scan.angles
         # the beam directions from NumPy (its cos and sin), the sampling and marking compiled: one pass over
         # the samples instead of a dozen over a (beams, samples) array
-        _apply_scan(self._l.reshape(-1), self._mark, x, y, np.cos(theta), np.sin(theta),
-                    np.ascontiguousarray(scan.ranges),
-                    scan.max_range, self._origin[0], self._origin[1], self._res, self._nx, self._ny,
-                    self._d_free, self._d_hit, self._cfg.l_min, self._cfg.l_max)
+        nt = _apply_scan(self._l.reshape(-1), self._mark, self._touched, x, y, np.cos(theta), np.sin(theta),
+                         np.ascontiguousarray(scan.ranges), scan.max_range, self._origin[0], self._origin[1],
+                         self._res, self._nx, self._ny, self._d_free, self._d_hit, self._cfg.l_min, self._cfg.l_max)
+        cells = self._touched[:nt]
+        self._p.reshape(-1)[cells] = _probability(self._l.reshape(-1)[cells])  # NumPy's numbers, as a full pass
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -172,27 +176,31 @@ class OccupancyGridMap:
         with np.errstate(divide="ignore"):
             lo = logit(np.clip(grid.probabilities, 1e-12, 1.0 - 1e-12))
         out._l = np.clip(np.asarray(lo, dtype=float).reshape(ny, nx), new_cfg.l_min, new_cfg.l_max)
+        out._p = _probability(out._l)
         return out
 
 
+def _probability(l: np.ndarray) -> FloatArray:
+    """p = 1 / (1 + exp(-l)), elementwise (NumPy's exp: the same numbers for a cell in any array)."""
+    return np.asarray(1.0 / (1.0 + np.exp(-l)), dtype=np.float64)
+
+
 @numba.njit(cache=True, nogil=True)
-def _apply_scan(l: np.ndarray, mark: np.ndarray, x: float, y: float, cos: np.ndarray, sin: np.ndarray,
-                ranges: np.ndarray, max_range: float, ox: float, oy: float, res: float, nx: int, ny: int,
-                d_free: float, d_hit: float, l_min: float, l_max: float) -> None:  # pragma: no cover - compiled
+def _apply_scan(l: np.ndarray, mark: np.ndarray, touched: np.ndarray, x: float, y: float, cos: np.ndarray,
+                sin: np.ndarray, ranges: np.ndarray, max_range: float, ox: float, oy: float, res: float, nx: int,
+                ny: int, d_free: float, d_hit: float, l_min: float, l_max: float) -> int:  # pragma: no cover - compiled
     """Eq. (15) for one scan on the flat log-odds ``l`` (ny nx,), in place: ``OccupancyGridMap.update``'s
     rule. Beam b is sampled at t_j = j / 2 cells from its origin, j < ceil(2 reading / res), reading =
     min(range, max_range); a sample inside the grid marks its cell free; a reading below ``max_range`` marks
     its end point's cell hit (hit wins). Each marked cell then gets its one increment and the clamp.
-    ``mark`` (ny nx,) is zero on entry and on return (scratch kept between scans: no allocation of the grid)."""
+    ``mark`` (ny nx,) is zero on entry and on return (scratch kept between scans: no allocation of the grid);
+    ``touched`` (ny nx + 1,) receives the updated cells, each once: returns their number."""
     cx = (x - ox) / res
     cy = (y - oy) / res
     nb = ranges.shape[0]
     counts = np.empty(nb, dtype=np.intp)
-    total = nb
     for b in range(nb):
         counts[b] = int(math.ceil(2.0 * (min(ranges[b], max_range) / res)))
-        total += counts[b]
-    touched = np.empty(total, dtype=np.intp)  # cells marked, each once
     nt = 0
     for b in range(nb):
         c, s = cos[b], sin[b]
@@ -223,6 +231,7 @@ def _apply_scan(l: np.ndarray, mark: np.ndarray, x: float, y: float, cos: np.nda
         v = l[f] + (d_hit if mark[f] == 2 else d_free)
         l[f] = min(max(v, l_min), l_max)  # every other cell is inside [l_min, l_max] already
         mark[f] = 0
+    return nt
 
 
 def _points(name: str, value: Any) -> FloatArray:
