@@ -167,3 +167,56 @@ def test_smooth_truncated_risk_follows_the_exact_one_without_a_kink():
     h = z[1] - z[0]
     second = np.diff(smooth, 2) / h**2
     assert np.max(np.abs(second[(z[1:-1] > 0.3)])) < 200.0  # 1/(z+eps) alone: 2/(0.35)^3 = 47 at z = 0.3
+
+
+def _slacks_reference(states, data, cfg):
+    """safety_violation(split=True) from the shared formulation, in NumPy: ``risk.safety_margin`` over the
+    moving obstacles and ``risk.distance`` - d_safe over the static points, the worst per step."""
+    r = cfg.risk
+    b, n1, _ = states.shape
+    out = np.zeros((b, n1 - 1, 2))
+    px, py = states[:, 1:, 0][:, :, None], states[:, 1:, 1][:, :, None]
+    if data.num_obstacles:
+        mu = np.transpose(data.obs_mean, (1, 0, 2))
+        cov = np.transpose(data.obs_cov, (1, 0, 2, 3))
+        g = rk.safety_margin(
+            rk.NumpyOps, px - mu[None, :, :, 0], py - mu[None, :, :, 1], cov[None, :, :, 0, 0],
+            0.5 * (cov[None, :, :, 0, 1] + cov[None, :, :, 1, 0]), cov[None, :, :, 1, 1], data.sqrt_lambda.T[None],
+            rk.safe_distance(cfg.robot_radius, data.obs_radius, r.d_margin)[None, None, :], mode=r.constraint,
+            k_sigma=r.k_sigma, kappa=rk.chance_quantile(r.chance_epsilon), smooth=False,
+        )
+        out[..., 0] = np.maximum(0.0, np.max(-g, axis=2))
+    if data.num_static:
+        g = rk.distance(rk.NumpyOps, px - data.static_xy[None, None, :, 0], py - data.static_xy[None, None, :, 1],
+                        False) - rk.safe_distance(cfg.robot_radius, data.static_radius, r.d_margin)[None, None, :]
+        out[..., 1] = np.maximum(0.0, np.max(-g, axis=2))
+    return out
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    mode=st.sampled_from(["chance", "inflated"]),
+    j=st.integers(0, 5),
+    m=st.integers(0, 5),
+    n=st.integers(1, 12),
+    b=st.integers(1, 4),
+    seed=st.integers(0, 2**31 - 1),
+    nan=st.booleans(),
+)
+def test_compiled_safety_violation_is_the_shared_formulation(mode, j, m, n, b, seed, nan):
+    """The compiled slacks equal those of ``risk.safety_margin`` / ``risk.distance`` in NumPy bit for bit, a
+    non-finite state giving NaN at its step as NumPy's max does."""
+    rng = np.random.default_rng(seed)
+    cfg = planner_config(risk={"constraint": mode, "k_sigma": float(rng.uniform(0.0, 3.0))})
+    a = rng.normal(0.0, 0.3, (j, n, 2, 2))
+    data = ProblemData(
+        x0=np.zeros(5), u_prev=np.zeros(2), goal=np.ones(2), psi_ref=0.0, obs_mean=rng.uniform(-3, 3, (j, n, 2)),
+        obs_cov=a @ np.swapaxes(a, -1, -2), obs_radius=rng.uniform(0.1, 0.5, j),
+        static_xy=rng.uniform(-3, 3, (m, 2)), static_radius=rng.uniform(0.0, 0.3, m),
+    )
+    states = rng.uniform(-3, 3, (b, n + 1, 5))
+    if nan:
+        states[-1, -1, 0] = np.nan
+    want = _slacks_reference(states, data, cfg)
+    np.testing.assert_array_equal(safety_violation(states, data, cfg, split=True), want)
+    np.testing.assert_array_equal(safety_violation(states, data, cfg), want.max(axis=2))

@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numba
 import numpy as np
 
 from riskmpc.config import PlannerConfig
@@ -235,32 +236,70 @@ def obstacle_risk_exact(states: FloatArray, data: ProblemData, cfg: PlannerConfi
 def safety_violation(states: FloatArray, data: ProblemData, cfg: PlannerConfig, *, split: bool = False) -> FloatArray:
     """Per-step slack s_i = max(0, max_j -g_ij) >= 0 of the safety constraints (29)/(30) over moving obstacles
     and static points, for states (B, N+1, 5) -> (B, N); with ``split`` (B, N, 2): the moving-obstacle and the
-    static-point slacks separately (the solvers' two slacks). Zero when ``risk.constraint == "none"``."""
+    static-point slacks separately (the solvers' two slacks). Zero when ``risk.constraint == "none"``; NaN
+    where a state is not finite. Compiled (``_slacks``): the arithmetic of ``risk.safety_margin`` and
+    ``risk.distance``, operation for operation (a test holds both to the same numbers)."""
     b, n1, _ = states.shape
     out = np.zeros((b, n1 - 1, 2))
     r = cfg.risk
     if r.constraint == "none":
         return out if split else out[..., 0]
-    px = states[:, 1:, 0][:, :, None]
-    py = states[:, 1:, 1][:, :, None]
-    if data.num_obstacles:
-        mu = np.transpose(data.obs_mean, (1, 0, 2))
-        cov = np.transpose(data.obs_cov, (1, 0, 2, 3))  # (N, J, 2, 2)
-        g = rk.safety_margin(
-            rk.NumpyOps, px - mu[None, :, :, 0], py - mu[None, :, :, 1],
-            cov[None, :, :, 0, 0], 0.5 * (cov[None, :, :, 0, 1] + cov[None, :, :, 1, 0]), cov[None, :, :, 1, 1],
-            data.sqrt_lambda.T[None], rk.safe_distance(cfg.robot_radius, data.obs_radius, r.d_margin)[None, None, :],
-            mode=r.constraint, k_sigma=r.k_sigma, kappa=rk.chance_quantile(r.chance_epsilon), smooth=False,
-        )
-        out[..., 0] = np.maximum(0.0, np.max(-g, axis=2))
-    if data.num_static:
-        dx = px - data.static_xy[None, None, :, 0]
-        dy = py - data.static_xy[None, None, :, 1]
-        g = rk.distance(rk.NumpyOps, dx, dy, False) - rk.safe_distance(
-            cfg.robot_radius, data.static_radius, r.d_margin
-        )[None, None, :]
-        out[..., 1] = np.maximum(0.0, np.max(-g, axis=2))
+    if r.constraint not in ("chance", "inflated"):
+        raise ValueError(f"risk.constraint must be 'chance', 'inflated' or 'none', got {r.constraint!r}")
+    if data.num_obstacles or data.num_static:
+        _slacks(np.ascontiguousarray(states[:, 1:, 0]), np.ascontiguousarray(states[:, 1:, 1]),
+                np.ascontiguousarray(data.obs_mean, dtype=np.float64),
+                np.ascontiguousarray(data.obs_cov, dtype=np.float64),
+                np.ascontiguousarray(data.sqrt_lambda, dtype=np.float64),
+                np.asarray(rk.safe_distance(cfg.robot_radius, data.obs_radius, r.d_margin), dtype=np.float64),
+                np.ascontiguousarray(data.static_xy, dtype=np.float64),
+                np.asarray(rk.safe_distance(cfg.robot_radius, data.static_radius, r.d_margin), dtype=np.float64),
+                r.constraint == "chance", float(r.k_sigma), float(rk.chance_quantile(r.chance_epsilon)), out)
     return out if split else out.max(axis=2)
+
+
+@numba.njit(cache=True, nogil=True)
+def _slacks(px: np.ndarray, py: np.ndarray, mean: np.ndarray, cov: np.ndarray, sqrt_lambda: np.ndarray,
+            d_safe: np.ndarray, static_xy: np.ndarray, static_safe: np.ndarray, chance: bool, k_sigma: float,
+            kappa: float, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``safety_violation``'s slacks into out (B, N, 2) for positions px, py (B, N) of steps 1..N: moving
+    obstacles mean (J, N, 2), cov (J, N, 2, 2), sqrt_lambda (J, N), d_safe (J,) with the chance margin (30)
+    (``chance``) or the inflated distance (25)/(29); static points (M, 2) with their d_safe (M,). A NaN
+    margin gives a NaN slack (as NumPy's max would)."""
+    nb, n = px.shape
+    nj, nm = mean.shape[0], static_xy.shape[0]
+    for b in range(nb):
+        for i in range(n):
+            x, y = px[b, i], py[b, i]
+            if nj:
+                worst = -np.inf
+                for j in range(nj):
+                    dx = x - mean[j, i, 0]
+                    dy = y - mean[j, i, 1]
+                    d = math.sqrt(dx * dx + dy * dy + 0.0)
+                    if chance:
+                        d2 = dx * dx + dy * dy + 1e-12
+                        cb = 0.5 * (cov[j, i, 0, 1] + cov[j, i, 1, 0])
+                        var_n = (cov[j, i, 0, 0] * dx * dx + 2.0 * cb * dx * dy + cov[j, i, 1, 1] * dy * dy) / d2
+                        g = d - d_safe[j] - kappa * math.sqrt(max(var_n, 0.0) + 1e-12)
+                    else:
+                        g = d - k_sigma * sqrt_lambda[j, i] - d_safe[j]
+                    if not -g <= worst:  # a larger violation, or NaN (kept: NaN stays NaN)
+                        worst = -g
+                        if worst != worst:
+                            break
+                out[b, i, 0] = max(0.0, worst) if worst == worst else worst
+            if nm:
+                worst = -np.inf
+                for m in range(nm):
+                    dx = x - static_xy[m, 0]
+                    dy = y - static_xy[m, 1]
+                    g = math.sqrt(dx * dx + dy * dy + 0.0) - static_safe[m]
+                    if not -g <= worst:
+                        worst = -g
+                        if worst != worst:
+                            break
+                out[b, i, 1] = max(0.0, worst) if worst == worst else worst
 
 
 def evaluate_costs(
