@@ -524,3 +524,62 @@ def test_fatrop_ignores_a_dual_warm_start_so_it_is_not_computed():
         out.append((stats["iter_count"], nlp.res["x"].copy()))
     assert out[0][0] == out[1][0]
     np.testing.assert_array_equal(out[0][1], out[1][1])
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    mode=st.sampled_from(["chance", "inflated"]),
+    j=st.integers(0, 10),
+    m=st.integers(0, 8),
+    slots=st.integers(0, 14),
+    seed=st.integers(0, 2**31 - 1),
+    with_guess=st.booleans(),
+)
+def test_constraint_slots_follow_the_ranking_rule(mode, j, m, slots, seed, with_guess):
+    """``parameters``' safety slots, written out candidate by candidate: at step i a candidate (obstacles, then
+    static points) is live when |c - p_0| - reach_i - (d_safe + c sqrt_lambda) <= 0.25 m; the kc live ones of
+    smallest margin from the guess's position (ties: candidate order) get the slots, in candidate order; the
+    other live ones are counted as dropped (with slots at all)."""
+    rng = np.random.default_rng(seed)
+    cfg = planner_config(risk={"constraint": mode, "k_sigma": float(rng.uniform(0.0, 3.0)), "static_points": 8},
+                         solver={"constraint_slots": slots})
+    n, r = cfg.prediction_horizon, cfg.risk
+    a = rng.normal(0.0, 0.3, (j, n, 2, 2))
+    data = ProblemData(
+        x0=np.array([*rng.uniform(-1, 1, 2), 0.3, 0.5, 0.0]), u_prev=np.zeros(2), goal=np.ones(2), psi_ref=0.0,
+        obs_mean=rng.uniform(-4, 4, (j, n, 2)), obs_cov=a @ np.swapaxes(a, -1, -2), obs_radius=rng.uniform(0.1, 0.5, j),
+        static_xy=rng.uniform(-4, 4, (m, 2)), static_radius=rng.uniform(0.0, 0.3, m),
+    )
+    solver = IpoptSolver(cfg)
+    guess = cold_guess(data, cfg) if with_guess else None
+    _, lay = solver.parameters(data, guess)
+    kappa = rk.chance_quantile(r.chance_epsilon)
+    c = max(r.k_sigma, kappa) if mode == "chance" else r.k_sigma
+    reach = max(abs(data.x0[3]), abs(cfg.v_max), abs(cfg.v_min)) * cfg.dt * np.arange(1, n + 1)
+    ref = np.tile(data.x0[:2], (n, 1)) if guess is None else guess.states[1:, :2]
+    ds = cfg.robot_radius + data.obs_radius + r.d_margin
+    dsm = cfg.robot_radius + data.static_radius + r.d_margin - (kappa * 1e-6 if mode == "chance" else 0.0)
+    want = np.zeros((n, lay.kc, 8))
+    want[:, :, 0:2] = 1e3
+    want[:, :, 2] = want[:, :, 4] = 1e-4
+    dropped = 0
+    for i in range(n):
+        rows, ranks = [], []
+        for k in range(j):
+            cov = data.obs_cov[k, i]
+            thresh = ds[k] + c * data.sqrt_lambda[k, i]
+            rows.append([*data.obs_mean[k, i], cov[0, 0], 0.5 * (cov[0, 1] + cov[1, 0]), cov[1, 1],
+                         data.sqrt_lambda[k, i], ds[k], 0.0])
+            ranks.append(thresh)
+        for k in range(m):
+            rows.append([*data.static_xy[k], 0.0, 0.0, 0.0, 0.0, dsm[k], 1.0])
+            ranks.append(dsm[k])
+        live = [k for k in range(j + m) if np.hypot(rows[k][0] - data.x0[0], rows[k][1] - data.x0[1]) - reach[i]
+                - ranks[k] <= 0.25]
+        live.sort(key=lambda k: np.hypot(rows[k][0] - ref[i, 0], rows[k][1] - ref[i, 1]) - ranks[k])
+        chosen = sorted(live[: lay.kc])
+        dropped += len(live) - len(chosen) if lay.kc else 0  # no slots at all: no constraint, none dropped
+        for slot, k in enumerate(chosen):
+            want[i, slot] = rows[k]
+    np.testing.assert_allclose(solver._cons, want, rtol=0, atol=1e-12)
+    assert solver._dropped == dropped

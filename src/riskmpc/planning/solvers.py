@@ -300,6 +300,58 @@ def _blur_rows(cells: np.ndarray, width: int, c0: int, n: int | None = None) -> 
 
 
 @numba.njit(cache=True, nogil=True)
+def _slot_rows(mean: np.ndarray, cov: np.ndarray, sqrt_lambda: np.ndarray, d_safe: np.ndarray,
+               static_xy: np.ndarray, static_safe: np.ndarray, c: float, x0: np.ndarray, reach: np.ndarray,
+               ref: np.ndarray, cons: np.ndarray) -> int:  # pragma: no cover - compiled
+    """The safety-constraint slots of ``_GradientSolver.parameters``, into cons (N, kc, _CONS) (unused slots
+    left as they are): at step i the candidates (J obstacles, then M static points) whose constraint can
+    become active (live: |c - p_0| - reach_i - (d_safe + c sqrt_lambda) <= 0.25 m), the kc nearest to ref_i
+    by the same margin (ties: candidate order), in ascending candidate order. Returns the number of live
+    candidates left without a slot."""
+    nj, nm = mean.shape[0], static_xy.shape[0]
+    n, kc = cons.shape[0], cons.shape[1]
+    k_all = nj + nm
+    rank = np.empty(k_all)
+    dropped = 0
+    for i in range(n):
+        live = pickable = 0
+        for k in range(k_all):
+            if k < nj:
+                cx, cy = mean[k, i, 0], mean[k, i, 1]
+                thresh = d_safe[k] + c * sqrt_lambda[k, i]
+            else:
+                cx, cy = static_xy[k - nj, 0], static_xy[k - nj, 1]
+                thresh = static_safe[k - nj] + 0.0
+            rank[k] = np.inf
+            if math.hypot(cx - x0[0], cy - x0[1]) - reach[i] - thresh <= 0.25:
+                live += 1
+                d = math.hypot(cx - ref[i, 0], cy - ref[i, 1]) - thresh
+                if d < np.inf:  # a non-finite reference (NaN) leaves the candidate without a slot
+                    rank[k] = d
+                    pickable += 1
+        take = min(pickable, kc)
+        dropped += live - take
+        chosen = np.sort(np.argsort(rank, kind="mergesort")[:take])
+        for slot in range(take):
+            k = chosen[slot]
+            row = cons[i, slot]
+            if k < nj:
+                row[0], row[1] = mean[k, i, 0], mean[k, i, 1]
+                row[2] = cov[k, i, 0, 0]
+                row[3] = 0.5 * (cov[k, i, 0, 1] + cov[k, i, 1, 0])
+                row[4] = cov[k, i, 1, 1]
+                row[5] = sqrt_lambda[k, i]
+                row[6] = d_safe[k]
+                row[7] = 0.0
+            else:
+                row[0], row[1] = static_xy[k - nj, 0], static_xy[k - nj, 1]
+                row[2] = row[3] = row[4] = row[5] = 0.0
+                row[6] = static_safe[k - nj]
+                row[7] = 1.0
+    return dropped
+
+
+@numba.njit(cache=True, nogil=True)
 def _patch_cells(pos: np.ndarray, wx0: float, wy0: float, axis: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
     """``ReachWindow.patches``' cells: for positions (M, 2), the lower-left node (ix, iy) of the window cell
@@ -1202,45 +1254,26 @@ class _GradientSolver:
             risk[:, :nr, 4] = 1.0
         self._dropped = 0
         cons = np.zeros((n, lay.kc, _CONS))
-        self._cons = cons
         cons[:, :, 0:2] = _FAR
         cons[:, :, 2] = cons[:, :, 4] = 1e-4
         if lay.kc and j + m:
-            # candidate rows: (N, J + M) of [x, y, cov_a, cov_b, cov_d, sqrt_lambda, d_safe, static flag]
-            cand = np.zeros((n, j + m, _CONS))
-            infl = np.zeros((n, j + m))
-            if j:
-                cov = np.transpose(data.obs_cov, (1, 0, 2, 3))
-                cand[:, :j, 0:2] = mean
-                cand[:, :j, 2] = cov[..., 0, 0]
-                cand[:, :j, 3] = 0.5 * (cov[..., 0, 1] + cov[..., 1, 0])
-                cand[:, :j, 4] = cov[..., 1, 1]
-                cand[:, :j, 5] = sl
-                cand[:, :j, 6] = ds[None, :]
-                c = max(r.k_sigma, self._kappa) if r.constraint == "chance" else r.k_sigma
-                infl[:, :j] = c * sl
-            if m:
-                dsm = rk.safe_distance(cfg.robot_radius, data.static_radius, r.d_margin)
-                cand[:, j:, 0:2] = data.static_xy[None]
-                # zero covariance: the margin of (30) is d - d_safe - kappa 1e-6 (the 1e-12 floor of its sqrt),
-                # compensated here so that a static point's constraint is exactly ||p - x_m|| >= d_safe
-                cand[:, j:, 6] = dsm[None, :] - (self._kappa * 1e-6 if r.constraint == "chance" else 0.0)
-                cand[:, j:, 7] = 1.0
-                infl[:, j:] = 0.0
-            d0 = np.hypot(cand[..., 0] - x0[0], cand[..., 1] - x0[1])
-            thresh = cand[..., 6] + infl
-            live = d0 - reach[:, None] - thresh <= 0.25
-            ref = x0[None, :2] if guess is None else np.asarray(guess.states[1:, :2])
-            rank = np.hypot(cand[..., 0] - ref[:, 0:1], cand[..., 1] - ref[:, 1:2]) - thresh
-            rank = np.where(live, rank, np.inf)
-            order = np.argsort(rank, axis=1, kind="stable")[:, : lay.kc]  # (N, <= kc)
-            # the first min(kc, live count) of a row's order are its live candidates (rank +inf sorts last)
-            picked = np.arange(order.shape[1])[None, :] < np.count_nonzero(live, axis=1)[:, None]
-            self._dropped = int(np.count_nonzero(live)) - int(np.count_nonzero(picked))
-            order = np.where(picked, order, j + m)
-            order.sort(axis=1)  # stable slots: ascending candidate index
-            ks, slots = np.nonzero(order < j + m)
-            cons[ks, slots] = cand[ks, order[ks, slots]]
+            # candidate rows [x, y, cov_a, cov_b, cov_d, sqrt_lambda, d_safe, static flag] of every obstacle and
+            # static point, ranked and slotted per step by ``_slot_rows`` (compiled)
+            c = max(r.k_sigma, self._kappa) if r.constraint == "chance" else r.k_sigma
+            dsm = np.asarray(rk.safe_distance(cfg.robot_radius, data.static_radius, r.d_margin), dtype=np.float64)
+            # zero covariance: the margin of (30) is d - d_safe - kappa 1e-6 (the 1e-12 floor of its sqrt),
+            # compensated here so that a static point's constraint is exactly ||p - x_m|| >= d_safe
+            dsm = dsm - (self._kappa * 1e-6 if r.constraint == "chance" else 0.0)
+            ref = np.tile(x0[:2], (n, 1)) if guess is None else np.ascontiguousarray(guess.states[1:, :2],
+                                                                                   dtype=np.float64)
+            self._dropped = int(_slot_rows(
+                np.ascontiguousarray(data.obs_mean, dtype=np.float64),
+                np.ascontiguousarray(data.obs_cov, dtype=np.float64),
+                np.ascontiguousarray(data.sqrt_lambda, dtype=np.float64),
+                np.asarray(rk.safe_distance(cfg.robot_radius, data.obs_radius, r.d_margin), dtype=np.float64),
+                np.ascontiguousarray(data.static_xy, dtype=np.float64), dsm, float(c),
+                np.ascontiguousarray(x0, dtype=np.float64), reach, ref, cons,
+            ))
         self._cons = cons
         if table:
             (wx0, wy0), values = self.window.values(data)
