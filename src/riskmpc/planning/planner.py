@@ -149,11 +149,22 @@ def scan_points(scan: RangeScan, tracks: Sequence[Track] = (), *, exclude_margin
     r = scan.ranges[hit]
     pts = np.column_stack([x + r * np.cos(a), y + r * np.sin(a)])
     if tracks:
-        last = np.array([t.positions[-1] for t in tracks])
-        rad = np.array([t.radius for t in tracks]) + exclude_margin
-        d = np.hypot(pts[:, None, 0] - last[None, :, 0], pts[:, None, 1] - last[None, :, 1])
-        pts = pts[~np.any(d <= rad[None, :], axis=1)]
+        last = np.array([t.positions[-1] for t in tracks], dtype=np.float64)
+        rad = np.array([t.radius for t in tracks], dtype=np.float64) + exclude_margin
+        pts = pts[_off_tracks(pts, last, rad)]
     return pts
+
+
+@numba.njit(cache=True, nogil=True)
+def _off_tracks(pts: np.ndarray, last: np.ndarray, rad: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """Which points (M, 2) lie farther than rad[j] from every track position last[j] (J, 2)."""
+    keep = np.ones(pts.shape[0], dtype=np.bool_)
+    for i in range(pts.shape[0]):
+        for j in range(last.shape[0]):
+            if math.hypot(pts[i, 0] - last[j, 0], pts[i, 1] - last[j, 1]) <= rad[j]:
+                keep[i] = False
+                break
+    return keep
 
 
 def thin_points(
@@ -218,11 +229,10 @@ def static_points(
         hi_y = min(ny, int(math.ceil((center[1] + radius - origin[1]) / resolution)) + 1)
     if lo_x >= hi_x or lo_y >= hi_y:
         return np.zeros((0, 2))
-    iy, ix = np.nonzero(probabilities[lo_y:hi_y, lo_x:hi_x] > threshold)
-    if iy.size == 0:
+    pts = _occupied_cells(np.ascontiguousarray(probabilities, dtype=np.float64), lo_y, hi_y, lo_x, hi_x,
+                          float(threshold), float(origin[0]), float(origin[1]), float(resolution))
+    if pts.shape[0] == 0:
         return np.zeros((0, 2))
-    iy, ix = iy + lo_y, ix + lo_x
-    pts = np.column_stack([origin[0] + (ix + 0.5) * resolution, origin[1] + (iy + 0.5) * resolution])
     pts, _ = thin_points(pts, np.zeros(pts.shape[0]), np.asarray(center, dtype=float), radius=radius,
                          max_points=max_points, spacing=spacing)
     return pts
@@ -233,7 +243,7 @@ _COMPILED = False
 
 def compile_kernels() -> None:
     """Compile (or load from numba's cache, next to the sources) the compiled kernels of a planning step (the
-    occupancy update, the static-point thinning, the single-plan rollout, the CV filter's weights) on trivial
+    occupancy update, the static points, the single-plan rollout, the CV filter's weights) on trivial
     inputs, once per process: the first ``plan`` of a robot does not wait for the compiler (about 5 s on a
     fresh install)."""
     global _COMPILED
@@ -243,8 +253,30 @@ def compile_kernels() -> None:
     grid.update(RangeScan(angles=np.zeros(1), ranges=np.ones(1), max_range=2.0, pose=np.array([0.5, 0.5, 0.0])))
     thin_points(np.zeros((1, 2)), np.zeros(1), np.zeros(2), radius=1.0, max_points=1, spacing=0.1)
     clip_controls(np.zeros((1, 2)), np.zeros(5), PlannerConfig())
+    static_points(np.ones((2, 2)), (0.0, 0.0), 0.5, np.zeros(2), radius=1.0, max_points=1, spacing=0.1, threshold=0.5)
+    _off_tracks(np.zeros((1, 2)), np.ones((1, 2)), np.ones(1))
     ConstantVelocityPredictor()._weights(np.array([0.0, 0.1]))
     _COMPILED = True
+
+
+@numba.njit(cache=True, nogil=True)
+def _occupied_cells(p: np.ndarray, lo_y: int, hi_y: int, lo_x: int, hi_x: int, threshold: float, ox: float,
+                    oy: float, res: float) -> np.ndarray:  # pragma: no cover - compiled
+    """Centres (K, 2) of the cells of p[lo_y:hi_y, lo_x:hi_x] with p > threshold, in row-major order."""
+    k = 0
+    for iy in range(lo_y, hi_y):
+        for ix in range(lo_x, hi_x):
+            if p[iy, ix] > threshold:
+                k += 1
+    out = np.empty((k, 2))
+    k = 0
+    for iy in range(lo_y, hi_y):
+        for ix in range(lo_x, hi_x):
+            if p[iy, ix] > threshold:
+                out[k, 0] = ox + (ix + 0.5) * res
+                out[k, 1] = oy + (iy + 0.5) * res
+                k += 1
+    return out
 
 
 def perceive(
