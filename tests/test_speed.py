@@ -583,3 +583,30 @@ def test_constraint_slots_follow_the_ranking_rule(mode, j, m, slots, seed, with_
             want[i, slot] = rows[k]
     np.testing.assert_allclose(solver._cons, want, rtol=0, atol=1e-12)
     assert solver._dropped == dropped
+
+
+@settings(max_examples=40, deadline=None)
+@given(mode=st.sampled_from(["chance", "inflated"]), kc=st.integers(0, 12), seed=st.integers(0, 2**31 - 1))
+def test_slack_guess_is_the_smooth_margin_of_the_slots(mode, kc, seed):
+    """The initial slacks are max(0, -min g) of ``risk.safety_margin`` (smooth, as in the NLP) over the
+    moving-obstacle slots and over the static-point slots of each step, bit for bit."""
+    rng = np.random.default_rng(seed)
+    cfg = planner_config(risk={"constraint": mode, "k_sigma": float(rng.uniform(0.0, 3.0))})
+    solver = IpoptSolver(cfg)
+    n = cfg.prediction_horizon
+    a = rng.normal(0.0, 0.3, (n, kc, 2, 2))
+    cov = a @ np.swapaxes(a, -1, -2)
+    cons = np.zeros((n, kc, 8))
+    cons[..., :2] = rng.uniform(-3, 3, (n, kc, 2))
+    cons[..., 2], cons[..., 3], cons[..., 4] = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
+    cons[..., 5], cons[..., 6] = rng.uniform(0, 0.5, (n, kc)), rng.uniform(0.3, 1.0, (n, kc))
+    cons[..., 7] = rng.random((n, kc)) < 0.4
+    solver._cons = cons
+    states = rng.uniform(-3, 3, (n + 1, 5))
+    g = rk.safety_margin(rk.NumpyOps, states[1:, 0:1] - cons[..., 0], states[1:, 1:2] - cons[..., 1], cons[..., 2],
+                         cons[..., 3], cons[..., 4], cons[..., 5], cons[..., 6], mode=mode, k_sigma=cfg.risk.k_sigma,
+                         kappa=rk.chance_quantile(cfg.risk.chance_epsilon), smooth=True)
+    static = cons[..., 7] > 0.5
+    want = np.column_stack([np.where(static, np.inf, g).min(axis=1, initial=np.inf),
+                            np.where(static, g, np.inf).min(axis=1, initial=np.inf)])
+    np.testing.assert_array_equal(solver._slack_guess(states), np.maximum(0.0, -want))

@@ -300,6 +300,39 @@ def _blur_rows(cells: np.ndarray, width: int, c0: int, n: int | None = None) -> 
 
 
 @numba.njit(cache=True, nogil=True)
+def _slot_slacks(px: np.ndarray, py: np.ndarray, cons: np.ndarray, chance: bool, k_sigma: float, kappa: float,
+                 delta2: float) -> np.ndarray:  # pragma: no cover - compiled
+    """``_GradientSolver._slack_guess`` (compiled): per step the slacks (N, 2) max(0, -min g) of the moving
+    obstacle and the static-point slots cons (N, kc, _CONS) at positions px, py (N,), with the NLP's smoothed
+    distance (+ delta2 under the root); the arithmetic of ``risk.safety_margin``."""
+    n, kc = cons.shape[0], cons.shape[1]
+    out = np.zeros((n, 2))
+    for i in range(n):
+        g_mov = np.inf
+        g_st = np.inf
+        for k in range(kc):
+            row = cons[i, k]
+            dx = px[i] - row[0]
+            dy = py[i] - row[1]
+            d2 = dx * dx + dy * dy + delta2
+            d = math.sqrt(d2)
+            if chance:
+                var = (row[2] * dx * dx + 2.0 * row[3] * dx * dy + row[4] * dy * dy) / d2
+                g = d - row[6] - kappa * math.sqrt(max(var, 0.0) + 1e-12)
+            else:
+                g = d - k_sigma * row[5] - row[6]
+            # the minima as NumPy's: a NaN stays
+            if row[7] > 0.5:
+                if g_st == g_st and not g >= g_st:
+                    g_st = g
+            elif g_mov == g_mov and not g >= g_mov:
+                g_mov = g
+        out[i, 0] = -g_mov if not -g_mov <= 0.0 else 0.0
+        out[i, 1] = -g_st if not -g_st <= 0.0 else 0.0
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
 def _slot_rows(mean: np.ndarray, cov: np.ndarray, sqrt_lambda: np.ndarray, d_safe: np.ndarray,
                static_xy: np.ndarray, static_safe: np.ndarray, c: float, x0: np.ndarray, reach: np.ndarray,
                ref: np.ndarray, cons: np.ndarray) -> int:  # pragma: no cover - compiled
@@ -1453,21 +1486,9 @@ class _GradientSolver:
     def _slack_guess(self, states: FloatArray) -> FloatArray:
         """Initial slacks (N, 2): max(0, -min g_ij) over the moving-obstacle and the static-point slots at the
         guess positions."""
-        c = self._cons  # (N, kc, _CONS)
-        dx = states[1:, 0:1] - c[..., 0]
-        dy = states[1:, 1:2] - c[..., 1]
-        d2 = dx * dx + dy * dy + rk.DELTA_D**2
-        d = np.sqrt(d2)
         r = self.cfg.risk
-        if r.constraint == "chance":
-            var = (c[..., 2] * dx * dx + 2.0 * c[..., 3] * dx * dy + c[..., 4] * dy * dy) / d2
-            g = d - c[..., 6] - self._kappa * np.sqrt(np.maximum(var, 0.0) + 1e-12)
-        else:
-            g = d - r.k_sigma * c[..., 5] - c[..., 6]
-        static = c[..., 7] > 0.5
-        g_mov = np.where(static, np.inf, g).min(axis=1) if g.shape[1] else np.full(g.shape[0], np.inf)
-        g_st = np.where(static, g, np.inf).min(axis=1) if g.shape[1] else np.full(g.shape[0], np.inf)
-        return np.maximum(0.0, -np.column_stack([g_mov, g_st]))
+        return _slot_slacks(np.ascontiguousarray(states[1:, 0]), np.ascontiguousarray(states[1:, 1]), self._cons,
+                            r.constraint == "chance", float(r.k_sigma), float(self._kappa), rk.DELTA_D**2)
 
     def _best_rollout(self, data: ProblemData, guess: Guess, controls: FloatArray | None,
                       states: FloatArray | None = None) -> tuple[FloatArray, FloatArray, str, FloatArray]:
