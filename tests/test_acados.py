@@ -464,3 +464,26 @@ def test_install_unpacks_acados_without_the_vendored_casadi(tmp_path, monkeypatc
     monkeypatch.setattr(acados.subprocess, "run", failing_pip)  # the default download: pip
     with pytest.raises(AcadosUnavailable, match="No matching distribution"):
         acados.install_acados(tmp_path / "other")
+
+
+def test_stage_buffers_shift_is_the_stage_by_stage_copy():
+    """The multiplier shift by slices over runs of equal-size stages is the stage-by-stage copy (stage k < upto
+    takes stage k + 1's values when both have the same size), for any sizes."""
+    from riskmpc.planning.acados import _stage_buffers
+
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        count = int(rng.integers(1, 15))
+        sizes = [int(s) for s in rng.choice([0, 3, 4, 7], count, p=[0.1, 0.2, 0.5, 0.2])]
+        upto = int(rng.integers(0, count))
+        flat, views, runs = _stage_buffers(sizes, upto)
+        assert [v.size for v in views] == sizes and all(np.shares_memory(v, flat) for v in views if v.size)
+        flat[:] = rng.normal(size=flat.size)
+        want = [v.copy() for v in views]
+        for k in range(upto):
+            if want[k].shape == want[k + 1].shape:
+                want[k][:] = want[k + 1]
+        for lo, hi, size in runs:
+            flat[lo : hi - size] = flat[lo + size : hi]
+        for got, exp in zip(views, want, strict=True):
+            np.testing.assert_array_equal(got, exp)

@@ -385,8 +385,12 @@ class _Ocp:
         dims_get = lib_.ocp_nlp_dims_get_from_attr
         dims_get.argtypes = [vp, vp, vp, ctypes.c_int, ctypes.c_char_p]
         dims_get.restype = ctypes.c_int
-        self.lam = [np.zeros(dims_get(s.nlp_config, s.nlp_dims, s.nlp_out, k, b"lam")) for k in range(n + 1)]
-        self.pi = [np.zeros(dims_get(s.nlp_config, s.nlp_dims, s.nlp_out, k, b"pi")) for k in range(n)]
+        # the multipliers of all stages in one buffer each (stage k a view): a shift by one stage is one slice
+        # copy per run of stages of equal size (``shift_multipliers``)
+        lam_sizes = [int(dims_get(s.nlp_config, s.nlp_dims, s.nlp_out, k, b"lam")) for k in range(n + 1)]
+        pi_sizes = [int(dims_get(s.nlp_config, s.nlp_dims, s.nlp_out, k, b"pi")) for k in range(n)]
+        self._lam_flat, self.lam, self._lam_runs = _stage_buffers(lam_sizes, n - 1)
+        self._pi_flat, self.pi, self._pi_runs = _stage_buffers(pi_sizes, n - 1)
         self.xs = np.zeros((n + 1, self.nx))
         self.us = np.zeros((n, self.nu))
         self.p = np.zeros((n + 1, self.np_stage))
@@ -530,13 +534,14 @@ class _Ocp:
                 self._out_get(cfg_, dims, out, k, b"lam", self._lam_ptr[k])
             for k in range(n):
                 self._out_get(cfg_, dims, out, k, b"pi", self._pi_ptr[k])
-            for k in range(n - 1):
-                if self.lam[k].shape == self.lam[k + 1].shape:
-                    self.lam[k][:] = self.lam[k + 1]
-                self.pi[k][:] = self.pi[k + 1]
+            # stage k takes stage k + 1's multipliers where both have the same size (k < N - 1; stage N - 1 of
+            # pi and stage N - 1 of lam keep theirs): within a run of equal sizes, one overlapping slice copy
+            for flat, runs in ((self._lam_flat, self._lam_runs), (self._pi_flat, self._pi_runs)):
+                for lo, hi, size in runs:
+                    flat[lo : hi - size] = flat[lo + size : hi]
         else:
-            for a in self.lam + self.pi:
-                a.fill(0.0)
+            self._lam_flat.fill(0.0)
+            self._pi_flat.fill(0.0)
         for k in range(n + 1):
             self._out_set(cfg_, dims, out, k, b"lam", self._lam_ptr[k])
         for k in range(n):
@@ -572,6 +577,26 @@ class _Ocp:
         it = ctypes.c_int(0)
         self._get_int(self.solver.nlp_config, self.solver.nlp_solver, b"sqp_iter", ctypes.byref(it))
         return int(it.value)
+
+
+def _stage_buffers(sizes: list[int], upto: int) -> tuple[FloatArray, list[FloatArray], list[tuple[int, int, int]]]:
+    """One zeroed buffer for stages of the given sizes, the stages' views into it, and the runs of consecutive
+    stages k < ``upto`` that take their successor's values in a shift (those of its size), as (start, end, size):
+    buffer offsets from the run's first stage to the end of the successor of its last."""
+    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+    flat = np.zeros(int(offsets[-1]))
+    views = [flat[offsets[k] : offsets[k + 1]] for k in range(len(sizes))]
+    runs: list[tuple[int, int, int]] = []
+    k = 0
+    while k < upto:
+        if sizes[k] != sizes[k + 1] or sizes[k] == 0:
+            k += 1
+            continue
+        start = k
+        while k < upto and sizes[k + 1] == sizes[start]:
+            k += 1
+        runs.append((int(offsets[start]), int(offsets[k] + sizes[start]), sizes[start]))  # stages start .. k - 1
+    return flat, views, runs
 
 
 _DEVNULL: int | None = None
