@@ -236,3 +236,28 @@ def test_simulated_recordings_cover_every_behaviour() -> None:
     np.testing.assert_array_equal(again[1].segments[4].positions, recs[1].segments[4].positions)
     with pytest.raises(ValueError, match="rng must be a numpy.random.Generator"):
         simulated_recordings(1, dt=0.1, steps=5, rng=1)  # type: ignore[arg-type]
+
+
+def test_nearest_neighbours_is_the_sorted_candidate_list() -> None:
+    """Against the rule written out: per centre, the candidates other than the excluded one with a finite
+    distance, nearest first (ties: candidate order), [prev, cur] of the first k, the rest zero and masked."""
+    rng = np.random.default_rng(7)
+    for trial in range(300):
+        b, n, k = (int(v) for v in rng.integers(1, 10, 3))
+        cur = np.round(rng.uniform(-3, 3, (n, 2))) if trial % 2 else rng.uniform(-3, 3, (n, 2))  # ties too
+        if trial % 5 == 0:
+            cur[rng.integers(0, n)] = [np.nan, 0.0]
+        prev = cur + rng.normal(0.0, 0.1, (n, 2))
+        centre = rng.uniform(-3, 3, (b, 2))
+        exclude = rng.integers(-1, n, b)
+        out, mask = nearest_neighbours(centre, cur, prev, k, exclude)
+        for r in range(b):
+            dist = [float(np.sqrt((cur[i, 0] - centre[r, 0]) ** 2 + (cur[i, 1] - centre[r, 1]) ** 2)) for i in range(n)]
+            near = sorted((i for i in range(n) if i != exclude[r] and np.isfinite(dist[i])), key=lambda i: dist[i])[:k]
+            want = np.zeros((k, 2, 2))
+            for s, i in enumerate(near):
+                want[s] = [prev[i], cur[i]]
+            np.testing.assert_array_equal(out[r], want)
+            np.testing.assert_array_equal(mask[r], np.arange(k) < len(near))
+    with pytest.raises(ValueError, match="exclude"):
+        nearest_neighbours(np.zeros((1, 2)), np.zeros((2, 2)), np.zeros((2, 2)), 1, np.array([2]))

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from riskmpc.types import FloatArray
@@ -415,21 +416,36 @@ def nearest_neighbours(
     n = cur.shape[0]
     if n == 0 or k == 0 or b == 0:
         return out, mask
-    diff = cur[None, :, :] - centre[:, None, :]
-    dx, dy = diff[..., 0], diff[..., 1]
-    d = np.sqrt(dx * dx + dy * dy)  # np.linalg.norm's numbers (an overflow to inf leaves the track out)
-    if exclude is not None:
-        rows = np.flatnonzero(exclude >= 0)
-        d[rows, exclude[rows]] = np.inf
-    take = min(k, n)
-    idx = np.argsort(d, axis=1, kind="stable")[:, :take]
-    valid = np.isfinite(d[np.arange(b)[:, None], idx])
-    out[:, :take, 0] = prev[idx]
-    out[:, :take, 1] = cur[idx]
-    if not np.all(valid):
-        out[:, :take][~valid] = 0.0
-    mask[:, :take] = valid
+    excl = np.full(b, -1, dtype=np.int64) if exclude is None else np.asarray(exclude, dtype=np.int64).reshape(-1)
+    if excl.shape != (b,) or excl.max() >= n:
+        raise ValueError(f"exclude must give one candidate index below {n} (or -1) per centre, got {exclude!r}")
+    _nearest(np.ascontiguousarray(centre, dtype=np.float64), np.ascontiguousarray(cur, dtype=np.float64),
+             np.ascontiguousarray(prev, dtype=np.float64), excl, out, mask)
     return out, mask
+
+
+@numba.njit(cache=True, nogil=True)
+def _nearest(centre: np.ndarray, cur: np.ndarray, prev: np.ndarray, exclude: np.ndarray, out: np.ndarray,
+             mask: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``nearest_neighbours`` into out (B, k, 2, 2) and mask (B, k) (zeroed): per centre the candidates by
+    distance sqrt(dx^2 + dy^2) (ties: candidate order), excluded and non-finite ones left out."""
+    n, k = cur.shape[0], out.shape[1]
+    d = np.empty(n)
+    for b in range(centre.shape[0]):
+        for i in range(n):
+            dx = cur[i, 0] - centre[b, 0]
+            dy = cur[i, 1] - centre[b, 1]
+            v = math.sqrt(dx * dx + dy * dy)  # np.linalg.norm's numbers (an overflow to inf leaves the track out)
+            d[i] = v if v < np.inf else np.inf  # NaN too
+        if exclude[b] >= 0:
+            d[exclude[b]] = np.inf
+        order = np.argsort(d, kind="mergesort")
+        for s in range(min(k, n)):
+            i = order[s]
+            if d[i] < np.inf:
+                out[b, s, 0, 0], out[b, s, 0, 1] = prev[i, 0], prev[i, 1]
+                out[b, s, 1, 0], out[b, s, 1, 1] = cur[i, 0], cur[i, 1]
+                mask[b, s] = True
 
 
 def make_samples(
