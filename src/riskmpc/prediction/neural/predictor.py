@@ -200,8 +200,10 @@ class NeuralPredictor:
         self.fallback = fallback if fallback is not None else _default_fallback()
         self.min_std = float(min_std)
         self.source = model.arch
-        # the NumPy copy of the weights now, not in the first step that has histories (~10 ms inside a loop)
+        # the NumPy copy of the weights now, not in the first step that has histories (~10 ms inside a loop),
+        # and the compiled neighbour search (numba: compiled or loaded from its cache, ~10 ms)
         self._inference_model()
+        nearest_neighbours(np.zeros((1, 2)), np.zeros((2, 2)), np.zeros((2, 2)), 1, np.array([0]))
 
     # ------------------------------------------------------------------ constructors
     @classmethod
