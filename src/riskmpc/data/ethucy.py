@@ -424,7 +424,7 @@ def nearest_neighbours(
     return out, mask
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _nearest(centre: np.ndarray, cur: np.ndarray, prev: np.ndarray, exclude: np.ndarray, out: np.ndarray,
              mask: np.ndarray) -> None:  # pragma: no cover - compiled
     """``nearest_neighbours`` into out (B, k, 2, 2) and mask (B, k) (zeroed): per centre the candidates by

@@ -185,7 +185,7 @@ def _probability(l: np.ndarray) -> FloatArray:
     return np.asarray(1.0 / (1.0 + np.exp(-l)), dtype=np.float64)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _apply_scan(l: np.ndarray, mark: np.ndarray, touched: np.ndarray, x: float, y: float, cos: np.ndarray,
                 sin: np.ndarray, ranges: np.ndarray, max_range: float, ox: float, oy: float, res: float, nx: int,
                 ny: int, d_free: float, d_hit: float, l_min: float, l_max: float) -> int:  # pragma: no cover - compiled

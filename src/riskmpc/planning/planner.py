@@ -155,7 +155,7 @@ def scan_points(scan: RangeScan, tracks: Sequence[Track] = (), *, exclude_margin
     return pts
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _off_tracks(pts: np.ndarray, last: np.ndarray, rad: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """Which points (M, 2) lie farther than rad[j] from every track position last[j] (J, 2)."""
     keep = np.ones(pts.shape[0], dtype=np.bool_)
@@ -180,7 +180,7 @@ def thin_points(
     return points[idx].reshape(-1, 2), radii[idx]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _thin(px: np.ndarray, py: np.ndarray, d: np.ndarray, radius: float, max_points: int, spacing: float
           ) -> np.ndarray:  # pragma: no cover - compiled
     """``thin_points``' greedy choice (compiled): the indices of the points with d <= radius in increasing d
@@ -259,7 +259,7 @@ def compile_kernels() -> None:
     _COMPILED = True
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _occupied_cells(p: np.ndarray, lo_y: int, hi_y: int, lo_x: int, hi_x: int, threshold: float, ox: float,
                     oy: float, res: float) -> np.ndarray:  # pragma: no cover - compiled
     """Centres (K, 2) of the cells of p[lo_y:hi_y, lo_x:hi_x] with p > threshold, in row-major order."""

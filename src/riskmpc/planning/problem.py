@@ -258,7 +258,14 @@ def safety_violation(states: FloatArray, data: ProblemData, cfg: PlannerConfig, 
     return out if split else out.max(axis=2)
 
 
-@numba.njit(cache=True, nogil=True)
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) this module's compiled kernel (``safety_violation``'s), on trivial
+    inputs."""
+    _slacks(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1, 2)), np.zeros((1, 1, 2, 2)), np.zeros((1, 1)),
+            np.ones(1), np.zeros((1, 2)), np.ones(1), True, 1.0, 1.0, np.zeros((1, 1, 2)))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _slacks(px: np.ndarray, py: np.ndarray, mean: np.ndarray, cov: np.ndarray, sqrt_lambda: np.ndarray,
             d_safe: np.ndarray, static_xy: np.ndarray, static_safe: np.ndarray, chance: bool, k_sigma: float,
             kappa: float, out: np.ndarray) -> None:  # pragma: no cover - compiled

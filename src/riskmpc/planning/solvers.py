@@ -84,6 +84,7 @@ from riskmpc.planning.problem import (
     map_gaussian_nodes,
     safety_violation,
 )
+from riskmpc.planning.problem import compile_kernels as _problem_kernels
 from riskmpc.types import FloatArray
 
 if TYPE_CHECKING:
@@ -255,7 +256,7 @@ def _clip_single(u: FloatArray, x0: FloatArray, cfg: PlannerConfig) -> tuple[Flo
     return u, states
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _rollout(u: np.ndarray, x0: np.ndarray, states: np.ndarray, dt: float, tv: float, tw: float, span: float,
              v_lo: float, v_hi: float, w_max: float) -> None:  # pragma: no cover - compiled
     """The projection of ``clip_controls`` along the rollout of eq. (4) for one sequence u (N, 2), in place,
@@ -299,7 +300,19 @@ def _blur_rows(cells: np.ndarray, width: int, c0: int, n: int | None = None) -> 
     return mat
 
 
-@numba.njit(cache=True, nogil=True)
+def _compile_kernels() -> None:
+    """Compile (or load from numba's cache) the compiled kernels a gradient-based solve calls, on trivial
+    inputs (a few ms per process once cached; numba's dispatcher keeps them: later calls cost microseconds)."""
+    cons = np.zeros((1, 1, _CONS))
+    _slot_slacks(np.zeros(1), np.zeros(1), cons, True, 1.0, 1.0, 0.0)
+    one = np.zeros((1, 1, 2))
+    _slot_rows(one, np.zeros((1, 1, 2, 2)), np.zeros((1, 1)), np.ones(1), np.zeros((1, 2)), np.ones(1), 1.0,
+               np.zeros(5), np.ones(1), np.zeros((1, 2)), cons)
+    _rollout(np.zeros((1, 2)), np.zeros(5), np.zeros((2, 5)), 0.1, 0.3, 0.2, 0.1, 0.0, 1.0, 1.0)
+    _problem_kernels()
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _slot_slacks(px: np.ndarray, py: np.ndarray, cons: np.ndarray, chance: bool, k_sigma: float, kappa: float,
                  delta2: float) -> np.ndarray:  # pragma: no cover - compiled
     """``_GradientSolver._slack_guess`` (compiled): per step the slacks (N, 2) max(0, -min g) of the moving
@@ -332,7 +345,7 @@ def _slot_slacks(px: np.ndarray, py: np.ndarray, cons: np.ndarray, chance: bool,
     return out
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _slot_rows(mean: np.ndarray, cov: np.ndarray, sqrt_lambda: np.ndarray, d_safe: np.ndarray,
                static_xy: np.ndarray, static_safe: np.ndarray, c: float, x0: np.ndarray, reach: np.ndarray,
                ref: np.ndarray, cons: np.ndarray) -> int:  # pragma: no cover - compiled
@@ -384,7 +397,7 @@ def _slot_rows(mean: np.ndarray, cov: np.ndarray, sqrt_lambda: np.ndarray, d_saf
     return dropped
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _patch_cells(pos: np.ndarray, wx0: float, wy0: float, axis: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
     """``ReachWindow.patches``' cells: for positions (M, 2), the lower-left node (ix, iy) of the window cell
@@ -414,7 +427,7 @@ def _patch_cells(pos: np.ndarray, wx0: float, wy0: float, axis: np.ndarray
     return ix, iy, cols, rows, jx, jy
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _patch_values(sub: np.ndarray, ix: np.ndarray, iy: np.ndarray, jx: np.ndarray, jy: np.ndarray, wx0: float,
                   wy0: float, axis: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
     """``ReachWindow.patches``' rows [node x, node y, v(ix, iy), v(ix + 1, iy), v(ix, iy + 1), v(ix + 1, iy + 1)]
@@ -1156,6 +1169,7 @@ class _GradientSolver:
         self._static_capacity = cfg.risk.static_points if static_capacity is None else int(static_capacity)
         self._use_slack = cfg.risk.constraint != "none"
         self.window = ReachWindow(cfg)
+        _compile_kernels()  # now, not in the first solve's time budget
         self._nlps: dict[_Layout, _StageNlp] = {}
         self._nlp: _StageNlp | None = None
         self._solves: dict[_Layout, int] = {}

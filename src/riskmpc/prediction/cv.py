@@ -171,7 +171,7 @@ class StaticPredictor:
         )
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _filter_weights(times: np.ndarray, r: float, q: float, c0: float
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
     """``ConstantVelocityPredictor._weights`` (compiled scalar arithmetic): the weights (n,), (n,) of the
