@@ -31,10 +31,12 @@ layer (``rows_single_thread``: 10 obstacles for the shipped planner model) run u
 from __future__ import annotations
 
 import contextlib
+import math
 import threading
 from collections.abc import Iterator
 from typing import Any, NamedTuple
 
+import numba
 import numpy as np
 import torch
 
@@ -363,23 +365,70 @@ class NumpyEnsemble:
         np.maximum(hid, 0.0, out=hid)
         out = hid @ w2
         out += b2  # (M, B, 5 N_p): mean offsets in m, then the Cholesky entries (diagonal ones shifted)
-        mean = out[..., : 2 * p].reshape(m_count, b, p, 2)
         base = pos[:, -1:, :]  # the last position, plus the CV residual's k d_{h-1}
         if self.cv_residual:
             base = base + self._steps * feats[:, -1:, :2]
-        mean = mean + base
-        raw = out[..., 2 * p :].reshape(m_count, b, p, 3)
-        diag = np.logaddexp(F32(0.0), raw[..., :2])  # softplus, as in forward
-        diag += F32(_CHOL_EPS)
-        diag *= self.scale[:, None, None, None]  # L in m: L = s [[d0, 0], [off, d1]]
-        off = raw[..., 2] * self.scale[:, None, None]
-        d0, d1 = diag[..., 0], diag[..., 1]
-        inv_m = F32(1.0 / m_count)
-        mix = np.add.reduce(mean, axis=0) * inv_m  # (B, N_p, 2)
-        dev = mean - mix
-        dx, dy = dev[..., 0], dev[..., 1]
-        cov = np.empty((b, p, 2, 2), dtype=F32)  # (1/M) sum over members of L L^T + dev dev^T
-        cov[..., 0, 0] = np.add.reduce(d0 * d0 + dx * dx, axis=0) * inv_m
-        cov[..., 0, 1] = cov[..., 1, 0] = np.add.reduce(d0 * off + dx * dy, axis=0) * inv_m
-        cov[..., 1, 1] = np.add.reduce(off * off + d1 * d1 + dy * dy, axis=0) * inv_m
+        mix = np.empty((b, p, 2), dtype=F32)
+        cov = np.empty((b, p, 2, 2), dtype=F32)
+        _mixture(np.ascontiguousarray(out), np.ascontiguousarray(base, dtype=F32), self.scale, F32(_CHOL_EPS),
+                 F32(1.0 / m_count), mix, cov)
         return mix, cov
+
+
+_LOGE2 = F32(np.log(2.0))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _mixture(out: np.ndarray, base: np.ndarray, scale: np.ndarray, eps: np.float32, inv_m: np.float32,
+             mix: np.ndarray, cov: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The ensemble's Gaussian from the members' head outputs out (M, B, 5 N_p) (float32 throughout, the
+    operations of the NumPy expressions it replaces): member m's mean at step i is out[m, b, 2i:2i+2] + base
+    (base (B, 1 or N_p, 2)), its Cholesky factor L = s_m [[d0, 0], [off, d1]] with d = softplus(raw) + eps
+    (NumPy's logaddexp(0, raw)) and off = raw * s_m from out[m, b, 2 N_p + 3i : 2 N_p + 3i + 3]; the mixture
+    mean (1/M) sum_m mu_m into mix (B, N_p, 2) and the covariance (1/M) sum_m (L L^T + dev dev^T) into cov
+    (B, N_p, 2, 2), summed over the members in order."""
+    m_count, nb = out.shape[0], out.shape[1]
+    p = mix.shape[1]
+    last = base.shape[1] - 1
+    zero = np.float32(0.0)
+    mu = np.empty((m_count, 2), dtype=np.float32)
+    dg = np.empty((m_count, 3), dtype=np.float32)
+    for b in range(nb):
+        for i in range(p):
+            k = min(i, last)
+            for m in range(m_count):
+                mu[m, 0] = out[m, b, 2 * i] + base[b, k, 0]
+                mu[m, 1] = out[m, b, 2 * i + 1] + base[b, k, 1]
+                for c in range(2):  # softplus as NumPy's logaddexp(0, x)
+                    x = out[m, b, 2 * p + 3 * i + c]
+                    if x == zero:
+                        sp = zero + _LOGE2
+                    elif zero - x > zero:
+                        sp = zero + np.float32(math.log1p(np.float32(math.exp(x))))
+                    else:
+                        sp = x + np.float32(math.log1p(np.float32(math.exp(zero - x))))
+                    dg[m, c] = (sp + eps) * scale[m]
+                dg[m, 2] = out[m, b, 2 * p + 3 * i + 2] * scale[m]
+            sx = mu[0, 0]
+            sy = mu[0, 1]
+            for m in range(1, m_count):
+                sx += mu[m, 0]
+                sy += mu[m, 1]
+            mx, my = sx * inv_m, sy * inv_m
+            mix[b, i, 0], mix[b, i, 1] = mx, my
+            c00 = c01 = c11 = zero
+            for m in range(m_count):
+                dx, dy = mu[m, 0] - mx, mu[m, 1] - my
+                d0, off, d1 = dg[m, 0], dg[m, 2], dg[m, 1]
+                a = d0 * d0 + dx * dx
+                e = d0 * off + dx * dy
+                f = off * off + d1 * d1 + dy * dy
+                if m == 0:
+                    c00, c01, c11 = a, e, f
+                else:
+                    c00 += a
+                    c01 += e
+                    c11 += f
+            cov[b, i, 0, 0] = c00 * inv_m
+            cov[b, i, 0, 1] = cov[b, i, 1, 0] = c01 * inv_m
+            cov[b, i, 1, 1] = c11 * inv_m
