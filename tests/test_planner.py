@@ -265,3 +265,38 @@ def test_thin_points_matches_the_greedy_rule(n, lattice, seed, radius, max_point
     want = _thin_reference(xy, radii, center, radius, max_points, spacing)
     np.testing.assert_array_equal(sel, xy[want].reshape(-1, 2))
     np.testing.assert_array_equal(rad, radii[want])
+
+
+_NO_COMPILE_SCRIPT = r"""
+import sys
+from riskmpc._kernels import dispatchers
+from riskmpc.bench.speed import speed_scenario
+from riskmpc.planning.dwa import DWAPlanner
+from riskmpc.planning.planner import Planner
+from riskmpc.world.simulator import World
+
+solver, predictor = sys.argv[1], sys.argv[2]
+kernels = dispatchers()
+cfg = speed_scenario(2, steps=45, solver="ipopt" if solver == "dwa" else solver, predictor=predictor)
+planner = DWAPlanner(cfg.planner) if solver == "dwa" else Planner(cfg.planner)
+before = {k: len(d.signatures) for k, d in kernels.items()}
+world = World(cfg)
+obs, _ = world.reset(seed=cfg.seed)
+for _ in range(cfg.steps):
+    obs, *_ = world.step(planner.plan(obs).control)
+grew = [k for k, d in kernels.items() if len(d.signatures) != before[k]]
+print(f"compiled in the loop: {grew}" if grew else "ok")
+sys.exit(1 if grew else 0)
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("solver", "predictor"), [("ipopt", "neural"), ("sampling", "cv"), ("dwa", "cv")])
+def test_a_closed_loop_compiles_no_kernel_after_the_planner_is_built(solver, predictor):
+    """numba compiles a kernel per combination of argument types (read-only or writable arrays included): a
+    combination first met inside the loop stalls that step by a compilation or a cache load. In a fresh
+    process, after the planner (and its solver and predictor) is built, a whole episode (the neural predictor
+    past its history length, the sampling solver, DWA) compiles nothing more."""
+    out = subprocess.run([sys.executable, "-c", _NO_COMPILE_SCRIPT, solver, predictor], capture_output=True,
+                         text=True, timeout=600)
+    assert out.returncode == 0, out.stdout + out.stderr[-2000:]

@@ -25,6 +25,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
+from riskmpc._kernels import frozen
 from riskmpc.types import FloatArray
 
 __all__ = [
@@ -419,8 +420,7 @@ def nearest_neighbours(
     excl = np.full(b, -1, dtype=np.int64) if exclude is None else np.asarray(exclude, dtype=np.int64).reshape(-1)
     if excl.shape != (b,) or excl.max() >= n:
         raise ValueError(f"exclude must give one candidate index below {n} (or -1) per centre, got {exclude!r}")
-    _nearest(np.ascontiguousarray(centre, dtype=np.float64), np.ascontiguousarray(cur, dtype=np.float64),
-             np.ascontiguousarray(prev, dtype=np.float64), excl, out, mask)
+    _nearest(frozen(centre), frozen(cur), frozen(prev), frozen(excl, np.int64), out, mask)
     return out, mask
 
 

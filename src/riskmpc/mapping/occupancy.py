@@ -20,6 +20,7 @@ import numba
 import numpy as np
 from pydantic import ValidationError
 
+from riskmpc._kernels import frozen
 from riskmpc.config import GridConfig
 from riskmpc.types import FloatArray, OccupancyGrid, RangeScan
 
@@ -145,7 +146,7 @@ class OccupancyGridMap:
         # the beam directions from NumPy (its cos and sin), the sampling and marking compiled: one pass over
         # the samples instead of a dozen over a (beams, samples) array
         nt = _apply_scan(self._l.reshape(-1), self._mark, self._touched, x, y, np.cos(theta), np.sin(theta),
-                         np.ascontiguousarray(scan.ranges), scan.max_range, self._origin[0], self._origin[1],
+                         frozen(scan.ranges), scan.max_range, self._origin[0], self._origin[1],
                          self._res, self._nx, self._ny, self._d_free, self._d_hit, self._cfg.l_min, self._cfg.l_max)
         cells = self._touched[:nt]
         self._p.reshape(-1)[cells] = _probability(self._l.reshape(-1)[cells])  # NumPy's numbers, as a full pass

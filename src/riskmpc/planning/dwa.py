@@ -47,7 +47,7 @@ import numpy as np
 from riskmpc.config import PlannerConfig
 from riskmpc.dynamics import UnicycleParams, rollout
 from riskmpc.mapping.occupancy import OccupancyGridMap
-from riskmpc.planning.planner import perceive, perceived_static_points, scan_points
+from riskmpc.planning.planner import compile_kernels, perceive, perceived_static_points, scan_points
 from riskmpc.planning.problem import ProblemData, aggregate_risk
 from riskmpc.planning.solvers import brake_plan, brake_speed, clip_controls
 from riskmpc.prediction.cv import StaticPredictor
@@ -106,6 +106,7 @@ class DWAPlanner:
             raise ValueError(f"settings must be a DWASettings, got {type(settings).__name__}")
         self.predictor = StaticPredictor(cfg.predictor.position_noise)
         self.grid = OccupancyGridMap(cfg.grid)
+        compile_kernels()
         self.params = UnicycleParams(cfg.tau_v, cfg.tau_w)
         self.horizon = self.settings.horizon_steps or max(
             cfg.prediction_horizon, int(math.ceil(self.settings.lookahead / cfg.dt - 1e-9))

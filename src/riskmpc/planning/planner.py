@@ -20,9 +20,10 @@ from typing import Any
 import numba
 import numpy as np
 
+from riskmpc._kernels import frozen
 from riskmpc.config import GridConfig, PlannerConfig
 from riskmpc.mapping.occupancy import OccupancyGridMap
-from riskmpc.planning.problem import COST_TERMS, ProblemData, costs_and_risk
+from riskmpc.planning.problem import COST_TERMS, ProblemData, costs_and_risk, safety_violation
 from riskmpc.planning.solvers import (
     Guess,
     SolveOutput,
@@ -45,6 +46,7 @@ from riskmpc.types import (
     PlanStatus,
     Prediction,
     RangeScan,
+    RobotState,
     Track,
 )
 
@@ -175,7 +177,7 @@ def thin_points(
     if max_points == 0 or points.shape[0] == 0:
         return np.zeros((0, 2)), np.zeros(0)
     d = np.hypot(points[:, 0] - center[0], points[:, 1] - center[1]) - radii
-    idx = _thin(np.ascontiguousarray(points[:, 0]), np.ascontiguousarray(points[:, 1]), d, float(radius),
+    idx = _thin(frozen(points[:, 0]), frozen(points[:, 1]), d, float(radius),
                 int(max_points), float(spacing))
     return points[idx].reshape(-1, 2), radii[idx]
 
@@ -229,7 +231,7 @@ def static_points(
         hi_y = min(ny, int(math.ceil((center[1] + radius - origin[1]) / resolution)) + 1)
     if lo_x >= hi_x or lo_y >= hi_y:
         return np.zeros((0, 2))
-    pts = _occupied_cells(np.ascontiguousarray(probabilities, dtype=np.float64), lo_y, hi_y, lo_x, hi_x,
+    pts = _occupied_cells(frozen(probabilities), lo_y, hi_y, lo_x, hi_x,
                           float(threshold), float(origin[0]), float(origin[1]), float(resolution))
     if pts.shape[0] == 0:
         return np.zeros((0, 2))
@@ -243,19 +245,31 @@ _COMPILED = False
 
 def compile_kernels() -> None:
     """Compile (or load from numba's cache, next to the sources) the compiled kernels of a planning step (the
-    occupancy update, the static points, the single-plan rollout, the CV filter's weights) on trivial
-    inputs, once per process: the first ``plan`` of a robot does not wait for the compiler (about 5 s on a
-    fresh install)."""
+    occupancy update, the static points, the single-plan rollout, the CV filter's weights, the safety slacks)
+    once per process, through the calls a step makes on a small problem (the argument types of the loop,
+    ``riskmpc._kernels``): the first ``plan`` of a robot does not wait for the compiler (~9 s once after an
+    install) nor for numba's cache (~10 ms per kernel). The gradient-based solvers and the neural predictor
+    compile theirs when they are built."""
     global _COMPILED
     if _COMPILED:
         return
-    grid = OccupancyGridMap(GridConfig(size=(1.0, 1.0), resolution=0.5))
-    grid.update(RangeScan(angles=np.zeros(1), ranges=np.ones(1), max_range=2.0, pose=np.array([0.5, 0.5, 0.0])))
-    thin_points(np.zeros((1, 2)), np.zeros(1), np.zeros(2), radius=1.0, max_points=1, spacing=0.1)
-    clip_controls(np.zeros((1, 2)), np.zeros(5), PlannerConfig())
-    static_points(np.ones((2, 2)), (0.0, 0.0), 0.5, np.zeros(2), radius=1.0, max_points=1, spacing=0.1, threshold=0.5)
-    _off_tracks(np.zeros((1, 2)), np.ones((1, 2)), np.ones(1))
-    ConstantVelocityPredictor()._weights(np.array([0.0, 0.1]))
+    cfg = PlannerConfig()
+    grid = OccupancyGridMap(GridConfig(size=(2.0, 2.0), resolution=0.5))
+    scan = RangeScan(angles=np.array([0.0, 1.0]), ranges=np.array([1.0, 3.0]), max_range=2.0,
+                     pose=np.array([0.5, 0.5, 0.0]))
+    grid.update(scan)
+    track = Track(id=0, times=np.array([0.0, 0.1]), positions=np.array([[1.5, 0.5], [1.5, 0.6]]), radius=0.3)
+    obs = Observation(time=0.1, robot=RobotState(x=0.5, y=0.5, heading=0.0, v=0.0, w=0.0), goal=(1.5, 1.5),
+                      tracks=[track], scan=scan)
+    prediction = ConstantVelocityPredictor().predict([track], cfg.prediction_horizon, cfg.dt, now=0.1)
+    pts, rad = perceived_static_points(obs, grid.as_grid(), cfg)
+    static_points(np.ones((2, 2)), (0.0, 0.0), 0.5, np.zeros(2), radius=1.0, max_points=1, spacing=0.1,
+                  threshold=0.5)  # a caller's writable grid
+    x0 = obs.robot.as_array()
+    data = ProblemData(x0=x0, u_prev=np.zeros(2), goal=np.ones(2), psi_ref=0.0, obs_mean=prediction.mean,
+                       obs_cov=prediction.cov, obs_radius=prediction.radii, static_xy=pts, static_radius=rad)
+    _, states = clip_controls(np.zeros((cfg.prediction_horizon, 2)), x0, cfg)
+    safety_violation(states[None], data, cfg)
     _COMPILED = True
 
 

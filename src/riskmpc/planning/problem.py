@@ -15,6 +15,7 @@ from typing import Any
 import numba
 import numpy as np
 
+from riskmpc._kernels import frozen
 from riskmpc.config import PlannerConfig
 from riskmpc.planning import risk as rk
 from riskmpc.types import FloatArray, OccupancyGrid
@@ -247,22 +248,14 @@ def safety_violation(states: FloatArray, data: ProblemData, cfg: PlannerConfig, 
     if r.constraint not in ("chance", "inflated"):
         raise ValueError(f"risk.constraint must be 'chance', 'inflated' or 'none', got {r.constraint!r}")
     if data.num_obstacles or data.num_static:
-        _slacks(np.ascontiguousarray(states[:, 1:, 0]), np.ascontiguousarray(states[:, 1:, 1]),
-                np.ascontiguousarray(data.obs_mean, dtype=np.float64),
-                np.ascontiguousarray(data.obs_cov, dtype=np.float64),
+        # the caller's arrays read-only (``riskmpc._kernels``), the ones made here as they are
+        _slacks(frozen(states[:, 1:, 0]), frozen(states[:, 1:, 1]), frozen(data.obs_mean), frozen(data.obs_cov),
                 np.ascontiguousarray(data.sqrt_lambda, dtype=np.float64),
                 np.asarray(rk.safe_distance(cfg.robot_radius, data.obs_radius, r.d_margin), dtype=np.float64),
-                np.ascontiguousarray(data.static_xy, dtype=np.float64),
+                frozen(data.static_xy),
                 np.asarray(rk.safe_distance(cfg.robot_radius, data.static_radius, r.d_margin), dtype=np.float64),
                 r.constraint == "chance", float(r.k_sigma), float(rk.chance_quantile(r.chance_epsilon)), out)
     return out if split else out.max(axis=2)
-
-
-def compile_kernels() -> None:
-    """Compile (or load from numba's cache) this module's compiled kernel (``safety_violation``'s), on trivial
-    inputs."""
-    _slacks(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1, 2)), np.zeros((1, 1, 2, 2)), np.zeros((1, 1)),
-            np.ones(1), np.zeros((1, 2)), np.ones(1), True, 1.0, 1.0, np.zeros((1, 1, 2)))
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

@@ -74,6 +74,7 @@ import casadi as ca
 import numba
 import numpy as np
 
+from riskmpc._kernels import frozen
 from riskmpc.config import PlannerConfig
 from riskmpc.dynamics import UnicycleParams, step
 from riskmpc.planning import risk as rk
@@ -84,7 +85,6 @@ from riskmpc.planning.problem import (
     map_gaussian_nodes,
     safety_violation,
 )
-from riskmpc.planning.problem import compile_kernels as _problem_kernels
 from riskmpc.types import FloatArray
 
 if TYPE_CHECKING:
@@ -185,7 +185,7 @@ def clip_controls(controls: FloatArray, x0: FloatArray, cfg: PlannerConfig) -> t
     if u.ndim < 2 or u.shape[-1] != 2 or np.ndim(x0) < 1 or np.shape(x0)[-1] != 5:
         raise ValueError(f"clip_controls needs controls (..., N, 2) and x0 (..., 5), got {u.shape} and {np.shape(x0)}")
     if u.ndim == 2 and np.ndim(x0) == 1:
-        return _clip_single(u, np.ascontiguousarray(x0, dtype=float), cfg)
+        return _clip_single(u, np.asarray(x0, dtype=float), cfg)
     if u.ndim > 2 and np.ndim(x0) == 1:
         lead, n = u.shape[:-2], u.shape[-2]
         flat = u.reshape(-1, n, 2)
@@ -251,8 +251,8 @@ def _clip_single(u: FloatArray, x0: FloatArray, cfg: PlannerConfig) -> tuple[Flo
     """``clip_controls`` for one sequence (N, 2), in place on ``u`` (a copy already), compiled (``_rollout``;
     NumPy's per-call cost would dominate at this size)."""
     states = np.empty((u.shape[0] + 1, 5))
-    _rollout(u, x0, states, cfg.dt, cfg.tau_v, cfg.tau_w, cfg.tau_w * cfg.angular_accel_max, cfg.v_min, cfg.v_max,
-             cfg.w_max)
+    _rollout(u, frozen(x0), states, cfg.dt, cfg.tau_v, cfg.tau_w, cfg.tau_w * cfg.angular_accel_max, cfg.v_min,
+             cfg.v_max, cfg.w_max)
     return u, states
 
 
@@ -298,18 +298,6 @@ def _blur_rows(cells: np.ndarray, width: int, c0: int, n: int | None = None) -> 
     mat = np.zeros((cells.size, width))
     np.add.at(mat, (np.repeat(np.arange(cells.size), w.size), src.ravel()), np.tile(w, cells.size))
     return mat
-
-
-def _compile_kernels() -> None:
-    """Compile (or load from numba's cache) the compiled kernels a gradient-based solve calls, on trivial
-    inputs (a few ms per process once cached; numba's dispatcher keeps them: later calls cost microseconds)."""
-    cons = np.zeros((1, 1, _CONS))
-    _slot_slacks(np.zeros(1), np.zeros(1), cons, True, 1.0, 1.0, 0.0)
-    one = np.zeros((1, 1, 2))
-    _slot_rows(one, np.zeros((1, 1, 2, 2)), np.zeros((1, 1)), np.ones(1), np.zeros((1, 2)), np.ones(1), 1.0,
-               np.zeros(5), np.ones(1), np.zeros((1, 2)), cons)
-    _rollout(np.zeros((1, 2)), np.zeros(5), np.zeros((2, 5)), 0.1, 0.3, 0.2, 0.1, 0.0, 1.0, 1.0)
-    _problem_kernels()
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -465,7 +453,7 @@ class ReachWindow:
         self._kernels: dict[tuple[int, int, int], tuple[FloatArray, int, int]] = {}
         self._axis_blur: dict[int, FloatArray] = {}  # grid axis length -> its (n, n) blur matrix
         # compile (or load from numba's cache) the patch kernels now, not in the first solve's time budget
-        cells = _patch_cells(np.zeros((1, 2)), 0.0, 0.0, self.axis)
+        cells = _patch_cells(frozen(np.zeros((1, 2))), 0.0, 0.0, self.axis)
         _patch_values(np.zeros((2, 2)), *cells[:2], *cells[4:], 0.0, 0.0, self.axis, np.empty((1, 6)))
 
     def _frame(self, data: ProblemData) -> tuple[float, float, float]:
@@ -530,7 +518,7 @@ class ReachWindow:
         axis = self.axis
         # each patch's cell, the node columns and rows the patches use (sorted) and where each patch's first
         # one sits among them (compiled: integer bookkeeping, a dozen NumPy calls otherwise)
-        ix, iy, cols, rows, jx, jy = _patch_cells(np.ascontiguousarray(pos), wx0, wy0, axis)
+        ix, iy, cols, rows, jx, jy = _patch_cells(frozen(pos), wx0, wy0, axis)
         xs, ys = np.asarray(wx0 + axis[cols], dtype=np.float64), np.asarray(wy0 + axis[rows], dtype=np.float64)
         sub = map_gaussian_nodes(xs, ys, data, self.cfg)  # (rows, cols)
         if r.alpha:
@@ -1169,7 +1157,6 @@ class _GradientSolver:
         self._static_capacity = cfg.risk.static_points if static_capacity is None else int(static_capacity)
         self._use_slack = cfg.risk.constraint != "none"
         self.window = ReachWindow(cfg)
-        _compile_kernels()  # now, not in the first solve's time budget
         self._nlps: dict[_Layout, _StageNlp] = {}
         self._nlp: _StageNlp | None = None
         self._solves: dict[_Layout, int] = {}
@@ -1181,6 +1168,7 @@ class _GradientSolver:
         self._t_iter = 0.0  # s, estimate of the time of one iteration (see _budget_iterations)
         self._t_setup = 0.0  # s, estimate of the time before the solver call
         self.last_stats: dict[str, Any] = {}
+        self._compile_kernels()
 
     # ------------------------------------------------------------------ layout / build
     def risk_obstacles(self, data: ProblemData) -> np.ndarray:
@@ -1271,6 +1259,25 @@ class _GradientSolver:
         return "vm" if self._nlp is None else self._nlp.variant
 
     # ------------------------------------------------------------------ parameters
+    def _compile_kernels(self) -> None:
+        """Compile (or load from numba's cache) the kernels of a solve now, not in the first solve's time budget:
+        the constraint slots, the slack guess and the rollout on a one-obstacle problem, through the calls a
+        solve makes (the same argument types; ``riskmpc._kernels``). Leaves no state a solve reads."""
+        m = min(1, self._static_capacity)
+        data = ProblemData(
+            x0=np.zeros(5), u_prev=np.zeros(2), goal=np.ones(2), psi_ref=0.0, obs_mean=np.ones((1, self.n, 2)),
+            obs_cov=np.tile(np.eye(2), (1, self.n, 1, 1)), obs_radius=np.ones(1) * 0.3,
+            static_xy=np.full((m, 2), 2.0), static_radius=np.zeros(m),
+        )
+        guess = cold_guess(data, self.cfg)
+        self.parameters(data, guess, table=False)
+        self.parameters(data, None, table=False)
+        if self._use_slack:
+            self._slack_guess(guess.states)
+        safety_violation(guess.states[None], data, self.cfg)
+        self._cons = np.zeros((self.n, 0, _CONS))
+        self._dropped = 0
+
     def parameters(self, data: ProblemData, guess: Guess | None = None, *, table: bool = True
                    ) -> tuple[FloatArray, _Layout]:
         """The NLP parameter vector for ``data`` and the layout it belongs to (see the module docstring);
@@ -1311,15 +1318,12 @@ class _GradientSolver:
             # zero covariance: the margin of (30) is d - d_safe - kappa 1e-6 (the 1e-12 floor of its sqrt),
             # compensated here so that a static point's constraint is exactly ||p - x_m|| >= d_safe
             dsm = dsm - (self._kappa * 1e-6 if r.constraint == "chance" else 0.0)
-            ref = np.tile(x0[:2], (n, 1)) if guess is None else np.ascontiguousarray(guess.states[1:, :2],
-                                                                                   dtype=np.float64)
+            ref = frozen(np.tile(x0[:2], (n, 1)) if guess is None else guess.states[1:, :2])
+            # the caller's arrays read-only (``riskmpc._kernels``), the ones made here as they are
             self._dropped = int(_slot_rows(
-                np.ascontiguousarray(data.obs_mean, dtype=np.float64),
-                np.ascontiguousarray(data.obs_cov, dtype=np.float64),
-                np.ascontiguousarray(data.sqrt_lambda, dtype=np.float64),
+                frozen(data.obs_mean), frozen(data.obs_cov), np.ascontiguousarray(data.sqrt_lambda, dtype=np.float64),
                 np.asarray(rk.safe_distance(cfg.robot_radius, data.obs_radius, r.d_margin), dtype=np.float64),
-                np.ascontiguousarray(data.static_xy, dtype=np.float64), dsm, float(c),
-                np.ascontiguousarray(x0, dtype=np.float64), reach, ref, cons,
+                frozen(data.static_xy), dsm, float(c), frozen(x0), reach, ref, cons,
             ))
         self._cons = cons
         if table:
@@ -1501,7 +1505,7 @@ class _GradientSolver:
         """Initial slacks (N, 2): max(0, -min g_ij) over the moving-obstacle and the static-point slots at the
         guess positions."""
         r = self.cfg.risk
-        return _slot_slacks(np.ascontiguousarray(states[1:, 0]), np.ascontiguousarray(states[1:, 1]), self._cons,
+        return _slot_slacks(frozen(states[1:, 0]), frozen(states[1:, 1]), self._cons,
                             r.constraint == "chance", float(r.k_sigma), float(self._kappa), rk.DELTA_D**2)
 
     def _best_rollout(self, data: ProblemData, guess: Guess, controls: FloatArray | None,

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
+from riskmpc._kernels import frozen
 from riskmpc.prediction.base import group_by_stamps
 from riskmpc.types import FloatArray, Prediction, Track
 
@@ -103,7 +104,7 @@ class ConstantVelocityPredictor:
         prior is the first position (variance r) at rest (variance initial_speed_std^2). O(n): the gains
         forward, then the weights backwards through the products of (I - K H) F (scalar arithmetic: at these
         sizes NumPy's per-call cost would dominate)."""
-        wp, wv, cov = _filter_weights(np.ascontiguousarray(times, dtype=np.float64), self.position_noise**2,
+        wp, wv, cov = _filter_weights(frozen(times), self.position_noise**2,
                                       float(self.accel_noise), self.initial_speed_std**2)
         return wp, wv, (float(cov[0]), float(cov[1]), float(cov[2]))
 

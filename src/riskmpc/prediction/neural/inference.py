@@ -40,6 +40,7 @@ import numba
 import numpy as np
 import torch
 
+from riskmpc._kernels import frozen
 from riskmpc.prediction.neural.models import (
     _CHOL_EPS,
     _CHOL_SHIFT,
@@ -370,7 +371,7 @@ class NumpyEnsemble:
             base = base + self._steps * feats[:, -1:, :2]
         mix = np.empty((b, p, 2), dtype=F32)
         cov = np.empty((b, p, 2, 2), dtype=F32)
-        _mixture(np.ascontiguousarray(out), np.ascontiguousarray(base, dtype=F32), self.scale, F32(_CHOL_EPS),
+        _mixture(np.ascontiguousarray(out), frozen(base, F32), self.scale, F32(_CHOL_EPS),
                  F32(1.0 / m_count), mix, cov)
         return mix, cov
 

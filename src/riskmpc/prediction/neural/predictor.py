@@ -201,9 +201,13 @@ class NeuralPredictor:
         self.min_std = float(min_std)
         self.source = model.arch
         # the NumPy copy of the weights now, not in the first step that has histories (~10 ms inside a loop),
-        # and the compiled neighbour search (numba: compiled or loaded from its cache, ~10 ms)
-        self._inference_model()
+        # and the compiled kernels (numba: compiled or loaded from its cache, ~10 ms)
+        net = self._inference_model()
         nearest_neighbours(np.zeros((1, 2)), np.zeros((2, 2)), np.zeros((2, 2)), 1, np.array([0]))
+        if isinstance(net, NumpyEnsemble):  # and its compiled mixture, through one prediction
+            k = self.model.neighbours
+            net.predict(np.zeros((1, self.obs_length, 2)), np.zeros((1, k, 2, 2)) if k else None,
+                        np.zeros((1, k), dtype=bool) if k else None)
 
     # ------------------------------------------------------------------ constructors
     @classmethod
