@@ -291,12 +291,20 @@ sys.exit(1 if grew else 0)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("solver", "predictor"), [("ipopt", "neural"), ("sampling", "cv"), ("dwa", "cv")])
+@pytest.mark.parametrize(("solver", "predictor"),
+                         [("ipopt", "neural"), ("sampling", "cv"), ("dwa", "cv"), ("acados", "cv")])
 def test_a_closed_loop_compiles_no_kernel_after_the_planner_is_built(solver, predictor):
     """numba compiles a kernel per combination of argument types (read-only or writable arrays included): a
     combination first met inside the loop stalls that step by a compilation or a cache load. In a fresh
     process, after the planner (and its solver and predictor) is built, a whole episode (the neural predictor
-    past its history length, the sampling solver, DWA) compiles nothing more."""
+    past its history length, the sampling solver, DWA, acados) compiles nothing more."""
+    if solver == "acados":
+        from riskmpc.planning.acados import AcadosUnavailable, _template
+
+        try:
+            _template()
+        except AcadosUnavailable:
+            pytest.skip("acados not installed (make acados)")
     out = subprocess.run([sys.executable, "-c", _NO_COMPILE_SCRIPT, solver, predictor], capture_output=True,
                          text=True, timeout=600)
     assert out.returncode == 0, out.stdout + out.stderr[-2000:]

@@ -39,8 +39,8 @@ def dispatchers() -> dict[str, Any]:
 
     out: dict[str, Any] = {}
     for name in ("riskmpc.mapping.occupancy", "riskmpc.planning.planner", "riskmpc.planning.solvers",
-                 "riskmpc.planning.problem", "riskmpc.prediction.cv", "riskmpc.data.ethucy",
-                 "riskmpc.prediction.neural.inference"):
+                 "riskmpc.planning.problem", "riskmpc.planning.acados", "riskmpc.prediction.cv",
+                 "riskmpc.data.ethucy", "riskmpc.prediction.neural.inference"):
         mod = importlib.import_module(name)
         for attr, value in vars(mod).items():
             if isinstance(value, CPUDispatcher):

@@ -63,8 +63,10 @@ from pathlib import Path
 from typing import Any
 
 import casadi as ca
+import numba
 import numpy as np
 
+from riskmpc._kernels import frozen
 from riskmpc.config import PlannerConfig
 from riskmpc.planning.problem import ProblemData, safety_violation
 from riskmpc.planning.solvers import (
@@ -281,22 +283,41 @@ def stage_parameters(p: FloatArray, lay: _Layout, x0: FloatArray, patches: Float
     is patches[k] (and ``p`` may stop after the window origin, ``parameters(..., table=False)``)."""
     n = lay.n
     nr, ncons = 5 * lay.jc, _CONS * lay.kc * (1 if lay.ns else 0)
-    risk = p[3 : 3 + n * nr].reshape(n, nr)
-    cons = p[3 + n * nr : 3 + n * nr + n * ncons].reshape(n, ncons)
-    rest = p[3 + n * (nr + ncons) :] if patches is None else np.asarray(patches, dtype=float)
+    tail = 3 + n * (nr + ncons)
+    if p.shape[0] < tail:
+        raise ValueError(f"p must hold at least {tail} NLP parameters for this layout, got {p.shape[0]}")
+    # the rest of a row: the NLP's table tail, the same for every stage, or the stage's own patch
+    rest = np.asarray(p[tail:], dtype=np.float64)[None, :] if patches is None else np.asarray(patches, dtype=float)
     if patches is not None and rest.shape != (n + 1, 6):
         raise ValueError(f"patches must have shape ({n + 1}, 6), got {rest.shape}")
-    out = np.empty((n + 1, 3 + nr + ncons + rest.shape[-1]))
-    out[:, 0:3] = p[0:3]
-    out[1:, 3 : 3 + nr] = risk
-    out[0, 3 : 3 + nr] = risk[0]
-    c = np.concatenate([cons[:1], cons]).reshape(n + 1, lay.kc if ncons else 0, _CONS)
-    unused = (c[..., 0] == _FAR) & (c[..., 1] == _FAR)
-    c[..., 0] = np.where(unused, x0[0] + 100.0, c[..., 0])
-    c[..., 1] = np.where(unused, x0[1], c[..., 1])
-    out[:, 3 + nr : 3 + nr + ncons] = c.reshape(n + 1, ncons)
-    out[:, 3 + nr + ncons :] = rest
+    out = np.empty((n + 1, 3 + nr + ncons + rest.shape[1]))
+    _stage_rows(frozen(p), n, nr, ncons, frozen(x0), frozen(rest), _FAR, out)
     return out
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _stage_rows(p: np.ndarray, n: int, nr: int, ncons: int, x0: np.ndarray, rest: np.ndarray, far: float,
+                out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``stage_parameters`` into out (N+1, np): [goal (3), risk columns of the stage's step, constraint slots
+    of that step (unused ones, at ``far``, moved to x0 + (100, 0)), rest (the table tail of p, the same for
+    every stage: rest (1, .); or the stage's patch: rest (N+1, 6))]."""
+    nrest = rest.shape[1]
+    for k in range(n + 1):
+        i = max(k - 1, 0)  # stage 0 takes step 1's columns
+        out[k, 0], out[k, 1], out[k, 2] = p[0], p[1], p[2]
+        for c in range(nr):
+            out[k, 3 + c] = p[3 + i * nr + c]
+        base = 3 + n * nr + i * ncons
+        for slot in range(0, ncons, _CONS):
+            cx, cy = p[base + slot], p[base + slot + 1]
+            unused = cx == far and cy == far
+            out[k, 3 + nr + slot] = x0[0] + 100.0 if unused else cx
+            out[k, 3 + nr + slot + 1] = x0[1] if unused else cy
+            for c in range(2, _CONS):
+                out[k, 3 + nr + slot + c] = p[base + slot + c]
+        row = k if rest.shape[0] > 1 else 0
+        for c in range(nrest):
+            out[k, 3 + nr + ncons + c] = rest[row, c]
 
 
 def _apply_options(opts: Any, options: dict[str, Any]) -> None:
@@ -639,6 +660,9 @@ class AcadosSolver(_GradientSolver):
         self._ocps: dict[_Layout, _Ocp] = {}
         self._ocp_errors: dict[_Layout, AcadosUnavailable] = {}
         self._ocp: _Ocp | None = None
+        # the compiled stage rows now, not in the first solve (see ``riskmpc._kernels``)
+        _stage_rows(frozen(np.zeros(3)), 0, 0, 0, frozen(np.zeros(5)), frozen(np.zeros((1, 1))), _FAR,
+                    np.empty((1, 4)))
 
     @property
     def nlp_plugin(self) -> str:
