@@ -220,3 +220,41 @@ def test_compiled_safety_violation_is_the_shared_formulation(mode, j, m, n, b, s
     want = _slacks_reference(states, data, cfg)
     np.testing.assert_array_equal(safety_violation(states, data, cfg, split=True), want)
     np.testing.assert_array_equal(safety_violation(states, data, cfg), want.max(axis=2))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    j=st.integers(1, 10),
+    n=st.integers(1, 12),
+    b=st.integers(1, 4),
+    seed=st.integers(0, 2**31 - 1),
+    truncated=st.booleans(),
+)
+def test_compiled_obstacle_risk_is_the_shared_formulation(j, n, b, seed, truncated):
+    """The compiled sum over obstacles of C^(j) (23)-(25) is ``risk.collision_risk`` (exact) summed in NumPy:
+    bit for bit for horizons N > 1 (both sum in obstacle order), to the last bits for N = 1 (NumPy sums that
+    contiguous axis pairwise)."""
+    from riskmpc.planning.problem import obstacle_risk_exact
+
+    rng = np.random.default_rng(seed)
+    zc = float(rng.uniform(0.1, 3.0)) if truncated else None
+    cfg = planner_config(risk={"k_sigma": float(rng.uniform(0.0, 3.0)), "influence_distance": zc})
+    r = cfg.risk
+    a = rng.normal(0.0, 0.3, (j, n, 2, 2))
+    data = ProblemData(
+        x0=np.zeros(5), u_prev=np.zeros(2), goal=np.ones(2), psi_ref=0.0, obs_mean=rng.uniform(-3, 3, (j, n, 2)),
+        obs_cov=a @ np.swapaxes(a, -1, -2), obs_radius=rng.uniform(0.1, 0.5, j), static_xy=np.zeros((0, 2)),
+        static_radius=np.zeros(0),
+    )
+    states = rng.uniform(-3, 3, (b, n + 1, 5))
+    mu = np.transpose(data.obs_mean, (1, 0, 2))
+    c = rk.collision_risk(
+        rk.NumpyOps, states[:, 1:, 0][:, :, None] - mu[None, :, :, 0], states[:, 1:, 1][:, :, None] - mu[None, :, :, 1],
+        data.sqrt_lambda.T[None], rk.safe_distance(cfg.robot_radius, data.obs_radius, r.d_margin)[None, None, :],
+        k_sigma=r.k_sigma, epsilon=r.epsilon, c_max=r.c_max, influence_distance=zc, smooth=False,
+    )
+    got = obstacle_risk_exact(states, data, cfg)
+    if n > 1:
+        np.testing.assert_array_equal(got, c.sum(axis=2))
+    else:
+        np.testing.assert_allclose(got, c.sum(axis=2), rtol=1e-14, atol=0.0)

@@ -23,7 +23,7 @@ import numpy as np
 from riskmpc._kernels import frozen
 from riskmpc.config import GridConfig, PlannerConfig
 from riskmpc.mapping.occupancy import OccupancyGridMap
-from riskmpc.planning.problem import COST_TERMS, ProblemData, costs_and_risk, safety_violation
+from riskmpc.planning.problem import COST_TERMS, ProblemData, costs_and_risk, obstacle_risk_exact, safety_violation
 from riskmpc.planning.solvers import (
     Guess,
     SolveOutput,
@@ -245,11 +245,11 @@ _COMPILED = False
 
 def compile_kernels() -> None:
     """Compile (or load from numba's cache, next to the sources) the compiled kernels of a planning step (the
-    occupancy update, the static points, the single-plan rollout, the CV filter's weights, the safety slacks)
-    once per process, through the calls a step makes on a small problem (the argument types of the loop,
-    ``riskmpc._kernels``): the first ``plan`` of a robot does not wait for the compiler (~9 s once after an
-    install) nor for numba's cache (~10 ms per kernel). The gradient-based solvers and the neural predictor
-    compile theirs when they are built."""
+    occupancy update, the static points, the single-plan rollout, the CV filter's weights, the safety slacks,
+    the collision risk) once per process, through the calls a step makes on a small problem (the argument
+    types of the loop, ``riskmpc._kernels``): the first ``plan`` of a robot does not wait for the compiler
+    (~9 s once after an install) nor for numba's cache (~10 ms per kernel). The gradient-based solvers and the
+    neural predictor compile theirs when they are built."""
     global _COMPILED
     if _COMPILED:
         return
@@ -270,6 +270,7 @@ def compile_kernels() -> None:
                        obs_cov=prediction.cov, obs_radius=prediction.radii, static_xy=pts, static_radius=rad)
     _, states = clip_controls(np.zeros((cfg.prediction_horizon, 2)), x0, cfg)
     safety_violation(states[None], data, cfg)
+    obstacle_risk_exact(states[None], data, cfg)
     _COMPILED = True
 
 

@@ -220,18 +220,41 @@ def obstacle_risk_exact(states: FloatArray, data: ProblemData, cfg: PlannerConfi
     if data.num_obstacles == 0:
         return np.zeros((b, n1 - 1))
     r = cfg.risk
-    px = states[:, 1:, 0][:, :, None]  # (B, N, 1)
-    py = states[:, 1:, 1][:, :, None]
-    mu = np.transpose(data.obs_mean, (1, 0, 2))  # (N, J, 2)
-    dx = px - mu[None, :, :, 0]
-    dy = py - mu[None, :, :, 1]
-    sl = data.sqrt_lambda.T[None]  # (1, N, J)
-    ds = rk.safe_distance(cfg.robot_radius, data.obs_radius, r.d_margin)[None, None, :]
-    c = rk.collision_risk(
-        rk.NumpyOps, dx, dy, sl, ds, k_sigma=r.k_sigma, epsilon=r.epsilon, c_max=r.c_max,
-        influence_distance=r.influence_distance, smooth=False,
-    )
-    return c.sum(axis=2)
+    zc = r.influence_distance
+    out = np.empty((b, n1 - 1))
+    _collision_risks(frozen(states[:, 1:, 0]), frozen(states[:, 1:, 1]), frozen(data.obs_mean),
+                     np.ascontiguousarray(data.sqrt_lambda, dtype=np.float64),
+                     np.asarray(rk.safe_distance(cfg.robot_radius, data.obs_radius, r.d_margin), dtype=np.float64),
+                     float(r.k_sigma), float(r.epsilon), float(r.c_max),
+                     0.0 if zc is None else 1.0 / (zc + r.epsilon), zc is not None, out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _collision_risks(px: np.ndarray, py: np.ndarray, mean: np.ndarray, sqrt_lambda: np.ndarray, d_safe: np.ndarray,
+                     k_sigma: float, epsilon: float, c_max: float, offset: float, truncated: bool,
+                     out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The sum over obstacles j of ``risk.collision_risk`` (exact, not smooth) of (23)-(25) into out (B, N) for
+    positions px, py (B, N) of steps 1..N and obstacles mean (J, N, 2), sqrt_lambda (J, N), d_safe (J,),
+    operation for operation: d_eff = ||p - mu|| - k sqrt_lambda, z = d_eff - d_safe, C = 1 / (max(z, 0) + eps)
+    - offset (at least 0 when ``truncated``) if z > 0, else C_max; summed in obstacle order (as NumPy sums the
+    (B, N, J) array of the broadcast expressions, whose obstacle axis is not the contiguous one)."""
+    nb, n = px.shape
+    nj = mean.shape[0]
+    for b in range(nb):
+        for i in range(n):
+            total = 0.0
+            for j in range(nj):
+                dx = px[b, i] - mean[j, i, 0]
+                dy = py[b, i] - mean[j, i, 1]
+                z = (math.sqrt(dx * dx + dy * dy + 0.0) - k_sigma * sqrt_lambda[j, i]) - d_safe[j]
+                if z > 0.0:
+                    far = 1.0 / (z + epsilon) - offset
+                    c = max(far, 0.0) if truncated else far
+                else:
+                    c = c_max
+                total = c if j == 0 else total + c
+            out[b, i] = total
 
 
 def safety_violation(states: FloatArray, data: ProblemData, cfg: PlannerConfig, *, split: bool = False) -> FloatArray:

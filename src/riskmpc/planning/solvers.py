@@ -83,6 +83,7 @@ from riskmpc.planning.problem import (
     ProblemData,
     evaluate_costs,
     map_gaussian_nodes,
+    obstacle_risk_exact,
     safety_violation,
 )
 from riskmpc.types import FloatArray
@@ -1275,6 +1276,7 @@ class _GradientSolver:
         if self._use_slack:
             self._slack_guess(guess.states)
         safety_violation(guess.states[None], data, self.cfg)
+        obstacle_risk_exact(guess.states[None], data, self.cfg)
         self._cons = np.zeros((self.n, 0, _CONS))
         self._dropped = 0
 
