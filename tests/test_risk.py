@@ -258,3 +258,27 @@ def test_compiled_obstacle_risk_is_the_shared_formulation(j, n, b, seed, truncat
         np.testing.assert_array_equal(got, c.sum(axis=2))
     else:
         np.testing.assert_allclose(got, c.sum(axis=2), rtol=1e-14, atol=0.0)
+
+
+def test_occupancy_at_cells_is_the_containing_cell():
+    """The compiled cell lookup of (16): c(p) = floor((p - origin) / res); inside the grid its occupancy and its
+    centre, outside the prior and the point itself, for points off and on the cell edges (NumPy reference)."""
+    from riskmpc.planning.problem import _occupancy_at_cells
+
+    rng = np.random.default_rng(3)
+    for trial in range(200):
+        ny, nx = (int(v) for v in rng.integers(1, 30, 2))
+        res = float(rng.choice([0.1, 0.2, 0.37]))
+        grid = OccupancyGrid(probabilities=rng.random((ny, nx)), origin=(float(rng.uniform(-3, 3)), 1.0),
+                             resolution=res)
+        px, py = rng.uniform(-6, 12, (2, 3, 7))
+        if trial % 2:
+            px = np.round(px / res) * res + grid.origin[0]  # on the cell edges
+        ix = np.floor((px - grid.origin[0]) / res).astype(int)
+        iy = np.floor((py - grid.origin[1]) / res).astype(int)
+        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        ixc, iyc = np.clip(ix, 0, nx - 1), np.clip(iy, 0, ny - 1)
+        occ, cx, cy = _occupancy_at_cells(grid, px, py, 0.4)
+        np.testing.assert_array_equal(occ, np.where(inside, grid.probabilities[iyc, ixc], 0.4))
+        np.testing.assert_array_equal(cx, np.where(inside, grid.origin[0] + (ixc + 0.5) * res, px))
+        np.testing.assert_array_equal(cy, np.where(inside, grid.origin[1] + (iyc + 0.5) * res, py))

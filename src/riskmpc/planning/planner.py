@@ -23,7 +23,7 @@ import numpy as np
 from riskmpc._kernels import frozen
 from riskmpc.config import GridConfig, PlannerConfig
 from riskmpc.mapping.occupancy import OccupancyGridMap
-from riskmpc.planning.problem import COST_TERMS, ProblemData, costs_and_risk, obstacle_risk_exact, safety_violation
+from riskmpc.planning.problem import COST_TERMS, ProblemData, costs_and_risk
 from riskmpc.planning.solvers import (
     Guess,
     SolveOutput,
@@ -246,7 +246,7 @@ _COMPILED = False
 def compile_kernels() -> None:
     """Compile (or load from numba's cache, next to the sources) the compiled kernels of a planning step (the
     occupancy update, the static points, the single-plan rollout, the CV filter's weights, the safety slacks,
-    the collision risk) once per process, through the calls a step makes on a small problem (the argument
+    the collision risk, the map cells) once per process, through the calls a step makes on a small problem (the argument
     types of the loop, ``riskmpc._kernels``): the first ``plan`` of a robot does not wait for the compiler
     (~9 s once after an install) nor for numba's cache (~10 ms per kernel). The gradient-based solvers and the
     neural predictor compile theirs when they are built."""
@@ -267,10 +267,10 @@ def compile_kernels() -> None:
                   threshold=0.5)  # a caller's writable grid
     x0 = obs.robot.as_array()
     data = ProblemData(x0=x0, u_prev=np.zeros(2), goal=np.ones(2), psi_ref=0.0, obs_mean=prediction.mean,
-                       obs_cov=prediction.cov, obs_radius=prediction.radii, static_xy=pts, static_radius=rad)
-    _, states = clip_controls(np.zeros((cfg.prediction_horizon, 2)), x0, cfg)
-    safety_violation(states[None], data, cfg)
-    obstacle_risk_exact(states[None], data, cfg)
+                       obs_cov=prediction.cov, obs_radius=prediction.radii, static_xy=pts, static_radius=rad,
+                       occupancy=grid.as_grid())
+    controls, states = clip_controls(np.zeros((cfg.prediction_horizon, 2)), x0, cfg)
+    costs_and_risk(states[None], controls[None], data, cfg)  # safety slacks, collision risk, map cells
     _COMPILED = True
 
 

@@ -83,18 +83,30 @@ def _occupancy_at_cells(grid: OccupancyGrid | None, px: FloatArray, py: FloatArr
     the point itself as 'centre'."""
     if grid is None:
         return np.full(np.shape(px), prior), np.asarray(px, float), np.asarray(py, float)
-    res = grid.resolution
-    ox, oy = grid.origin
-    ny, nx = grid.shape
-    ix = np.floor((px - ox) / res).astype(int)
-    iy = np.floor((py - oy) / res).astype(int)
-    inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-    ixc = np.minimum(np.maximum(ix, 0), nx - 1)  # np.clip's numbers on integers, without its overhead
-    iyc = np.minimum(np.maximum(iy, 0), ny - 1)
-    occ = np.where(inside, grid.probabilities[iyc, ixc], prior)
-    cx = np.where(inside, ox + (ixc + 0.5) * res, px)
-    cy = np.where(inside, oy + (iyc + 0.5) * res, py)
+    shape = np.shape(px)
+    occ, cx, cy = np.empty(shape), np.empty(shape), np.empty(shape)
+    _cells_at(frozen(px).reshape(-1), frozen(py).reshape(-1), frozen(grid.probabilities), float(grid.origin[0]),
+              float(grid.origin[1]), float(grid.resolution), float(prior), occ.reshape(-1), cx.reshape(-1),
+              cy.reshape(-1))
     return occ, cx, cy
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _cells_at(px: np.ndarray, py: np.ndarray, p: np.ndarray, ox: float, oy: float, res: float, prior: float,
+              occ: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``_occupancy_at_cells`` for flat points: the cell c(p) = floor((p - origin) / res); inside the grid its
+    occupancy and centre, outside (or a non-finite point) the prior and the point itself."""
+    ny, nx = p.shape
+    for k in range(px.size):
+        fx = math.floor((px[k] - ox) / res)
+        fy = math.floor((py[k] - oy) / res)
+        if fx >= 0 and fx < nx and fy >= 0 and fy < ny:
+            ix, iy = int(fx), int(fy)
+            occ[k] = p[iy, ix]
+            cx[k] = ox + (ix + 0.5) * res
+            cy[k] = oy + (iy + 0.5) * res
+        else:
+            occ[k], cx[k], cy[k] = prior, px[k], py[k]
 
 
 def map_risk_exact(

@@ -83,10 +83,9 @@ from riskmpc.planning.problem import (
     ProblemData,
     evaluate_costs,
     map_gaussian_nodes,
-    obstacle_risk_exact,
     safety_violation,
 )
-from riskmpc.types import FloatArray
+from riskmpc.types import FloatArray, OccupancyGrid
 
 if TYPE_CHECKING:
     from typing_extensions import Buffer  # ndarray supports the buffer protocol; NumPy's stubs say so only for 3.12+
@@ -1269,14 +1268,14 @@ class _GradientSolver:
             x0=np.zeros(5), u_prev=np.zeros(2), goal=np.ones(2), psi_ref=0.0, obs_mean=np.ones((1, self.n, 2)),
             obs_cov=np.tile(np.eye(2), (1, self.n, 1, 1)), obs_radius=np.ones(1) * 0.3,
             static_xy=np.full((m, 2), 2.0), static_radius=np.zeros(m),
+            occupancy=OccupancyGrid(probabilities=np.full((2, 2), 0.5), origin=(0.0, 0.0), resolution=0.5),
         )
         guess = cold_guess(data, self.cfg)
         self.parameters(data, guess, table=False)
         self.parameters(data, None, table=False)
         if self._use_slack:
             self._slack_guess(guess.states)
-        safety_violation(guess.states[None], data, self.cfg)
-        obstacle_risk_exact(guess.states[None], data, self.cfg)
+        evaluate_costs(guess.states[None], guess.controls[None], data, self.cfg)  # slacks, risk, map cells
         self._cons = np.zeros((self.n, 0, _CONS))
         self._dropped = 0
 
