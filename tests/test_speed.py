@@ -610,3 +610,35 @@ def test_slack_guess_is_the_smooth_margin_of_the_slots(mode, kc, seed):
     want = np.column_stack([np.where(static, np.inf, g).min(axis=1, initial=np.inf),
                             np.where(static, g, np.inf).min(axis=1, initial=np.inf)])
     np.testing.assert_array_equal(solver._slack_guess(states), np.maximum(0.0, -want))
+
+
+def test_time_budget_model_ignores_one_stall_but_not_a_slowdown():
+    """The iteration limit the time budget imposes (``_budget_iterations``) follows the second largest of the
+    recent per-iteration times: one 0.4 s solve (a stall) leaves the limit at max_iter, a sustained slowdown
+    lowers it, and it comes back once the slow solves have left the window."""
+    cfg = planner_config(solver={"codegen": False, "max_solve_ms": 50.0, "max_iter": 100})
+    solver = IpoptSolver(cfg)
+
+    class _Nlp:
+        max_iter = 100
+
+        def set_max_iter(self, value: int) -> None:
+            self.max_iter = value
+
+    nlp = _Nlp()
+    for _ in range(10):
+        solver._budget_iterations(nlp, 0.004, 20, 0.001)  # 0.2 ms per iteration: 100 fit in 50 ms
+    assert nlp.max_iter == 100
+    solver._budget_iterations(nlp, 0.400, 10, 0.001)  # one stall: 40 ms per iteration
+    for _ in range(3):
+        solver._budget_iterations(nlp, 0.004, 20, 0.001)
+        assert nlp.max_iter == 100
+    for _ in range(3):  # a sustained slowdown: 4 ms per iteration, ~11 fit
+        solver._budget_iterations(nlp, 0.080, 20, 0.001)
+    assert 3 <= nlp.max_iter <= 10
+    for _ in range(25):  # the slow solves leave the window
+        solver._budget_iterations(nlp, 0.004, 20, 0.001)
+    assert nlp.max_iter == 100
+    solver._budget_iterations(nlp, 0.004, 20, 0.400)  # a setup stall alone neither
+    solver._budget_iterations(nlp, 0.004, 20, 0.001)
+    assert nlp.max_iter == 100

@@ -57,8 +57,10 @@ planner decides what to do).
 
 from __future__ import annotations
 
+import collections
 import functools
 import hashlib
+import heapq
 import math
 import os
 import shutil
@@ -298,6 +300,17 @@ def _blur_rows(cells: np.ndarray, width: int, c0: int, n: int | None = None) -> 
     mat = np.zeros((cells.size, width))
     np.add.at(mat, (np.repeat(np.arange(cells.size), w.size), src.ravel()), np.tile(w, cells.size))
     return mat
+
+
+_BUDGET_WINDOW = 20  # solves whose measured times the time-budget model reads
+
+
+def _upper(times: collections.deque[float]) -> float:
+    """The second largest of ``times`` (the largest while there is one): a high estimate that ignores one
+    outlier."""
+    if len(times) < 2:
+        return times[-1] if times else 0.0
+    return heapq.nlargest(2, times)[1]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -1167,6 +1180,8 @@ class _GradientSolver:
         self._dropped = 0
         self._t_iter = 0.0  # s, estimate of the time of one iteration (see _budget_iterations)
         self._t_setup = 0.0  # s, estimate of the time before the solver call
+        self._iter_times: collections.deque[float] = collections.deque(maxlen=_BUDGET_WINDOW)
+        self._setup_times: collections.deque[float] = collections.deque(maxlen=_BUDGET_WINDOW)
         self.last_stats: dict[str, Any] = {}
         self._compile_kernels()
 
@@ -1488,14 +1503,17 @@ class _GradientSolver:
     def _budget_iterations(self, nlp: _StageNlp, seconds: float, iterations: int, setup: float) -> None:
         """Keep (setup + max_iter x time per iteration) within the budget ``max_solve_ms``. IPOPT also stops
         at its wall-time limit; fatrop has none, so its iteration limit is what bounds a solve. The time per
-        iteration and the setup time (building the parameters) are slowly decaying maxima of the measured
-        ones; the limit is lowered (never below 3) when max_iter iterations would not fit, and raised back
-        toward ``max_iter`` when they would."""
+        iteration and the setup time (building the parameters) are the second largest of the last
+        ``_BUDGET_WINDOW`` measured ones: an upper estimate that one stall (the process preempted, a page
+        fault) does not move, where a decaying maximum let a single 0.4 s step cap the iterations of the next
+        hundred solves. The limit is lowered (never below 3) when max_iter iterations would not fit, and raised
+        back toward ``max_iter`` when they would."""
         if iterations <= 0:
             return
-        per = seconds / iterations
-        self._t_iter = max(per, 0.98 * self._t_iter) if self._t_iter else per
-        self._t_setup = max(setup, 0.98 * self._t_setup)
+        self._iter_times.append(seconds / iterations)
+        self._setup_times.append(setup)
+        self._t_iter = _upper(self._iter_times)
+        self._t_setup = _upper(self._setup_times)
         sc = self.cfg.solver
         fit = int(0.9 * (sc.max_solve_ms / 1e3 - 2.0 * self._t_setup) / self._t_iter)
         target = next((lv for lv in iteration_levels(sc.max_iter) if lv <= fit), 3)
