@@ -261,3 +261,10 @@ def test_nearest_neighbours_is_the_sorted_candidate_list() -> None:
             np.testing.assert_array_equal(mask[r], np.arange(k) < len(near))
     with pytest.raises(ValueError, match="exclude"):
         nearest_neighbours(np.zeros((1, 2)), np.zeros((2, 2)), np.zeros((2, 2)), 1, np.array([2]))
+
+
+def test_nearest_neighbours_rejects_mismatched_shapes() -> None:
+    for centre, cur, prev in ((np.zeros((1, 2)), np.zeros((3, 2)), np.zeros((2, 2))),
+                              (np.zeros((1, 1)), np.zeros((3, 2)), np.zeros((3, 2)))):
+        with pytest.raises(ValueError, match="nearest_neighbours needs"):
+            nearest_neighbours(centre, cur, prev, 2)

@@ -236,3 +236,19 @@ def test_update_ignores_samples_exactly_on_the_far_grid_edges() -> None:
         expected = _reference_update(m, s, expected)
         m.update(s)
         np.testing.assert_array_equal(m.log_odds, expected)
+
+
+def test_a_map_seeded_from_a_fortran_ordered_grid_takes_scans() -> None:
+    """``update`` writes through a flat view of the log-odds: a map seeded from an F-ordered grid keeps them in
+    C order, so a scan changes it as it changes the same map seeded from a C-ordered grid."""
+    p = np.full((12, 20), 0.5)
+    scan = RangeScan(angles=np.linspace(-1.0, 1.0, 9), ranges=np.full(9, 1.5), max_range=3.0,
+                     pose=np.array([2.0, 1.2, 0.0]))
+    maps = []
+    for arr in (np.ascontiguousarray(p), np.asfortranarray(p)):
+        m = OccupancyGridMap.from_grid(OccupancyGrid(probabilities=arr, origin=(0.0, 0.0), resolution=0.2))
+        m.update(scan)
+        maps.append(m)
+    assert np.count_nonzero(maps[0].log_odds) > 10
+    np.testing.assert_array_equal(maps[1].log_odds, maps[0].log_odds)
+    np.testing.assert_array_equal(maps[1].probabilities(), maps[0].probabilities())

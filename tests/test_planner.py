@@ -308,3 +308,10 @@ def test_a_closed_loop_compiles_no_kernel_after_the_planner_is_built(solver, pre
     out = subprocess.run([sys.executable, "-c", _NO_COMPILE_SCRIPT, solver, predictor], capture_output=True,
                          text=True, timeout=600)
     assert out.returncode == 0, out.stdout + out.stderr[-2000:]
+
+
+def test_thin_points_rejects_mismatched_radii():
+    from riskmpc.planning.planner import thin_points
+
+    with pytest.raises(ValueError, match="thin_points needs points"):
+        thin_points(np.zeros((2, 2)), np.zeros(3), np.zeros(2), radius=1.0, max_points=2, spacing=0.1)

@@ -282,3 +282,64 @@ def test_occupancy_at_cells_is_the_containing_cell():
         np.testing.assert_array_equal(occ, np.where(inside, grid.probabilities[iyc, ixc], 0.4))
         np.testing.assert_array_equal(cx, np.where(inside, grid.origin[0] + (ixc + 0.5) * res, px))
         np.testing.assert_array_equal(cy, np.where(inside, grid.origin[1] + (iyc + 0.5) * res, py))
+
+
+def test_problem_data_and_the_compiled_evaluations_reject_mismatched_shapes():
+    """The compiled evaluations index the arrays without bounds checks: a ProblemData of inconsistent shapes or
+    non-finite radii, states of another horizon than the prediction, and points of different shapes (the map
+    term broadcasts them, as NumPy did) are handled before any kernel runs."""
+    from riskmpc.planning.problem import obstacle_risk_exact
+
+    cfg = planner_config()
+    ok = dict(x0=np.zeros(5), u_prev=np.zeros(2), goal=np.ones(2), psi_ref=0.0, obs_mean=np.ones((3, 12, 2)),
+              obs_cov=np.tile(np.eye(2), (3, 12, 1, 1)), obs_radius=np.full(3, 0.3), static_xy=np.zeros((2, 2)),
+              static_radius=np.zeros(2))
+    data = ProblemData(**ok)
+    for field, bad, message in (
+        ("obs_cov", np.tile(np.eye(2), (3, 1, 1, 1)), r"obs_cov must have shape \(3, 12, 2, 2\)"),
+        ("obs_radius", np.full(1, 0.3), "obs_radius must be 3 finite radii"),
+        ("obs_radius", np.array([0.3, np.inf, 0.3]), "obs_radius must be 3 finite radii"),
+        ("static_radius", np.zeros(3), "static_radius must be 2 finite radii"),
+        ("static_xy", np.zeros((2, 3)), r"static_xy must have shape \(M, 2\)"),
+        ("obs_mean", np.ones((3, 12)), r"obs_mean must have shape \(J, N, 2\)"),
+        ("x0", np.zeros(4), r"x0 must have shape \(5,\)"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            ProblemData(**{**ok, field: bad})
+    short = np.zeros((1, 2, 5))  # one step, the prediction has 12
+    for f in (safety_violation, obstacle_risk_exact):
+        with pytest.raises(ValueError, match="has 1 steps, the prediction 12"):
+            f(short, data, cfg)
+    grid = OccupancyGrid(probabilities=np.random.default_rng(0).random((10, 10)), origin=(0.0, 0.0), resolution=0.2)
+    gridded = ProblemData(**{**ok, "occupancy": grid})
+    px = np.linspace(0.0, 3.0, 5)
+    np.testing.assert_array_equal(map_risk_exact(px, 1.2, gridded, cfg),
+                                  map_risk_exact(px, np.full(5, 1.2), gridded, cfg))
+
+
+def test_the_solver_and_the_planner_reject_a_prediction_of_another_horizon():
+    """A predictor that returns fewer steps than the horizon is a ValueError naming it (the NLP reads one
+    prediction per step), not a silent read past the arrays."""
+    from riskmpc import Observation, Planner, RobotState, Track
+    from riskmpc.planning.solvers import IpoptSolver, cold_guess
+    from riskmpc.prediction.cv import StaticPredictor
+
+    cfg = planner_config()
+    data = ProblemData(x0=np.zeros(5), u_prev=np.zeros(2), goal=np.ones(2), psi_ref=0.0, obs_mean=np.ones((2, 1, 2)),
+                       obs_cov=np.tile(np.eye(2), (2, 1, 1, 1)), obs_radius=np.full(2, 0.3),
+                       static_xy=np.zeros((0, 2)), static_radius=np.zeros(0))
+    with pytest.raises(ValueError, match="the NLP"):
+        IpoptSolver(cfg).parameters(data, cold_guess(data, cfg))
+
+    class OneStep(StaticPredictor):
+        name = "one-step"
+
+        def predict(self, tracks, horizon, dt, now=None):
+            return super().predict(tracks, 1, dt, now)
+
+    planner = Planner(cfg, predictor=OneStep())
+    obs = Observation(time=0.3, robot=RobotState(x=0.0, y=0.0, heading=0.0, v=0.0, w=0.0), goal=(5.0, 0.0),
+                      tracks=[Track(id=1, times=np.array([0.0, 0.3]), positions=np.array([[2.0, 0.0], [2.0, 0.1]]),
+                                    radius=0.3)])
+    with pytest.raises(ValueError, match="predictor 'one-step' returned 1 steps for a horizon of 12"):
+        planner.plan(obs)

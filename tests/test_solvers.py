@@ -108,9 +108,9 @@ def test_clip_controls_single_plan_is_the_batch_and_the_simulator_step(seed, n, 
 
 def test_clip_controls_names_bad_shapes():
     cfg = planner_config()
-    with pytest.raises(ValueError, match="controls"):
+    with pytest.raises(ValueError, match=r"controls must have shape \(\.\.\., N, 2\), got \(3, 3\)"):
         clip_controls(np.zeros((3, 3)), np.zeros(5), cfg)
-    with pytest.raises(ValueError, match="x0"):
+    with pytest.raises(ValueError, match=r"x0 must have shape \(\.\.\., 5\), got \(4,\)"):
         clip_controls(np.zeros((3, 2)), np.zeros(4), cfg)
 
 

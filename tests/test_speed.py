@@ -613,9 +613,10 @@ def test_slack_guess_is_the_smooth_margin_of_the_slots(mode, kc, seed):
 
 
 def test_time_budget_model_ignores_one_stall_but_not_a_slowdown():
-    """The iteration limit the time budget imposes (``_budget_iterations``) follows the second largest of the
-    recent per-iteration times: one 0.4 s solve (a stall) leaves the limit at max_iter, a sustained slowdown
-    lowers it, and it comes back once the slow solves have left the window."""
+    """The iteration limit the time budget imposes (``_budget_iterations``) follows a high estimate of the recent
+    per-iteration times that one stall does not move: a 0.4 s solve lowers the limit one level for one solve
+    (a decaying maximum held it at 3 for a hundred), a sustained slowdown lowers it at once and fully from its
+    second solve, and it comes back once the slow solves have left the window."""
     cfg = planner_config(solver={"codegen": False, "max_solve_ms": 50.0, "max_iter": 100})
     solver = IpoptSolver(cfg)
 
@@ -629,11 +630,14 @@ def test_time_budget_model_ignores_one_stall_but_not_a_slowdown():
     for _ in range(10):
         solver._budget_iterations(nlp, 0.004, 20, 0.001)  # 0.2 ms per iteration: 100 fit in 50 ms
     assert nlp.max_iter == 100
-    solver._budget_iterations(nlp, 0.400, 10, 0.001)  # one stall: 40 ms per iteration
+    solver._budget_iterations(nlp, 0.400, 10, 0.001)  # one stall: 40 ms per iteration, counted as 3x 0.2 ms
+    assert nlp.max_iter == 50  # one level down for one solve
     for _ in range(3):
         solver._budget_iterations(nlp, 0.004, 20, 0.001)
         assert nlp.max_iter == 100
-    for _ in range(3):  # a sustained slowdown: 4 ms per iteration, ~11 fit
+    solver._budget_iterations(nlp, 0.080, 20, 0.001)  # a slowdown to 4 ms per iteration counts at once (3x)
+    assert nlp.max_iter <= 50
+    for _ in range(2):  # and fully from its second solve on: ~11 iterations fit
         solver._budget_iterations(nlp, 0.080, 20, 0.001)
     assert 3 <= nlp.max_iter <= 10
     for _ in range(25):  # the slow solves leave the window

@@ -412,6 +412,9 @@ def nearest_neighbours(
     earlier ``prev`` (N, 2)), excluding candidate ``exclude[b]`` (or -1): (B, k, 2, 2) [prev, cur] and a
     (B, k) mask."""
     b = centre.shape[0]
+    if np.shape(centre)[1:] != (2,) or np.shape(cur)[1:] != (2,) or np.shape(prev) != np.shape(cur):
+        raise ValueError(f"nearest_neighbours needs centre (B, 2), cur (N, 2) and prev (N, 2), got "
+                         f"{np.shape(centre)}, {np.shape(cur)} and {np.shape(prev)}")
     out = np.zeros((b, k, 2, 2))
     mask = np.zeros((b, k), dtype=bool)
     n = cur.shape[0]

@@ -176,7 +176,9 @@ class OccupancyGridMap:
             raise ValueError(f"grid shape {(ny, nx)} cannot be represented (got {out.shape})")
         with np.errstate(divide="ignore"):
             lo = logit(np.clip(grid.probabilities, 1e-12, 1.0 - 1e-12))
-        out._l = np.clip(np.asarray(lo, dtype=float).reshape(ny, nx), new_cfg.l_min, new_cfg.l_max)
+        # C order: ``update`` writes through a flat view of it (an F-ordered grid would make that a copy)
+        out._l = np.ascontiguousarray(np.clip(np.asarray(lo, dtype=float).reshape(ny, nx), new_cfg.l_min,
+                                              new_cfg.l_max))
         out._p = _probability(out._l)
         return out
 

@@ -174,7 +174,10 @@ def thin_points(
 ) -> tuple[FloatArray, FloatArray]:
     """The points (with their radii) whose surface lies within ``radius`` of ``center``, nearest surface first,
     thinned greedily so that no two centres are closer than ``spacing``, at most ``max_points``."""
-    if max_points == 0 or points.shape[0] == 0:
+    if np.shape(points)[1:] != (2,) or np.shape(radii) != (np.shape(points)[0],):
+        raise ValueError(f"thin_points needs points (M, 2) and radii (M,), got {np.shape(points)} and "
+                         f"{np.shape(radii)}")
+    if max_points <= 0 or points.shape[0] == 0:
         return np.zeros((0, 2)), np.zeros(0)
     d = np.hypot(points[:, 0] - center[0], points[:, 1] - center[1]) - radii
     idx = _thin(frozen(points[:, 0]), frozen(points[:, 1]), d, float(radius),
@@ -303,6 +306,9 @@ def perceive(
     t0 = time.perf_counter()
     prediction = predictor.predict(list(obs.tracks), cfg.prediction_horizon, cfg.dt, now=obs.time)
     t1 = time.perf_counter()
+    if prediction.num_obstacles and prediction.mean.shape[1] != cfg.prediction_horizon:
+        raise ValueError(f"predictor {getattr(predictor, 'name', type(predictor).__name__)!r} returned "
+                         f"{prediction.mean.shape[1]} steps for a horizon of {cfg.prediction_horizon}")
     if obs.occupancy is not None:
         grid = OccupancyGridMap.from_grid(obs.occupancy, cfg.grid)
     if obs.scan is not None:

@@ -54,6 +54,32 @@ class ProblemData:
     static_radius: FloatArray
     occupancy: OccupancyGrid | None = None
 
+    def __post_init__(self) -> None:
+        # shapes (and the radii finite): the compiled evaluations index these arrays without bounds checks
+        shape = np.shape
+        for name, want in (("x0", (5,)), ("u_prev", (2,)), ("goal", (2,))):
+            if shape(getattr(self, name)) != want:
+                raise ValueError(f"ProblemData.{name} must have shape {want}, got {shape(getattr(self, name))}")
+        mean = shape(self.obs_mean)
+        if len(mean) != 3 or mean[2] != 2:
+            raise ValueError(f"ProblemData.obs_mean must have shape (J, N, 2), got {mean}")
+        j, n = mean[0], mean[1]
+        if shape(self.obs_cov) != (j, n, 2, 2):
+            raise ValueError(f"ProblemData.obs_cov must have shape {(j, n, 2, 2)}, got {shape(self.obs_cov)}")
+        m = shape(self.static_xy)
+        if len(m) != 2 or m[1] != 2:
+            raise ValueError(f"ProblemData.static_xy must have shape (M, 2), got {m}")
+        for name, count in (("obs_radius", j), ("static_radius", m[0])):
+            value = np.asarray(getattr(self, name))
+            if value.shape != (count,) or not np.all(np.isfinite(value)):
+                raise ValueError(f"ProblemData.{name} must be {count} finite radii, got {value!r}")
+
+    def check_steps(self, steps: int, what: str) -> None:
+        """ValueError unless the prediction covers ``steps`` horizon steps (any number without obstacles)."""
+        if self.num_obstacles and self.obs_mean.shape[1] != steps:
+            raise ValueError(f"{what} has {steps} steps, the prediction {self.obs_mean.shape[1]} (obs_mean "
+                             f"{np.shape(self.obs_mean)})")
+
     @property
     def num_obstacles(self) -> int:
         return int(self.obs_mean.shape[0])
@@ -83,7 +109,8 @@ def _occupancy_at_cells(grid: OccupancyGrid | None, px: FloatArray, py: FloatArr
     the point itself as 'centre'."""
     if grid is None:
         return np.full(np.shape(px), prior), np.asarray(px, float), np.asarray(py, float)
-    shape = np.shape(px)
+    px, py = np.broadcast_arrays(np.asarray(px, dtype=np.float64), np.asarray(py, dtype=np.float64))
+    shape = px.shape
     occ, cx, cy = np.empty(shape), np.empty(shape), np.empty(shape)
     _cells_at(frozen(px).reshape(-1), frozen(py).reshape(-1), frozen(grid.probabilities), float(grid.origin[0]),
               float(grid.origin[1]), float(grid.resolution), float(prior), occ.reshape(-1), cx.reshape(-1),
@@ -127,7 +154,7 @@ def map_risk_exact(
             rk.NumpyOps, flat_x, flat_y, mx[None, :], my[None, :], lam[None, :],
             beta=r.beta, gamma=r.gamma, sigma_d=r.sigma_d, sigma_u=r.sigma_u,
         )
-        total = total + g.sum(axis=1).reshape(np.shape(px))
+        total = total + g.sum(axis=1).reshape(np.shape(occ))
     return total
 
 
@@ -231,6 +258,7 @@ def obstacle_risk_exact(states: FloatArray, data: ProblemData, cfg: PlannerConfi
     b, n1, _ = states.shape
     if data.num_obstacles == 0:
         return np.zeros((b, n1 - 1))
+    data.check_steps(n1 - 1, f"obstacle_risk_exact's states {states.shape}")
     r = cfg.risk
     zc = r.influence_distance
     out = np.empty((b, n1 - 1))
@@ -283,6 +311,7 @@ def safety_violation(states: FloatArray, data: ProblemData, cfg: PlannerConfig, 
     if r.constraint not in ("chance", "inflated"):
         raise ValueError(f"risk.constraint must be 'chance', 'inflated' or 'none', got {r.constraint!r}")
     if data.num_obstacles or data.num_static:
+        data.check_steps(n1 - 1, f"safety_violation's states {states.shape}")
         # the caller's arrays read-only (``riskmpc._kernels``), the ones made here as they are
         _slacks(frozen(states[:, 1:, 0]), frozen(states[:, 1:, 1]), frozen(data.obs_mean), frozen(data.obs_cov),
                 np.ascontiguousarray(data.sqrt_lambda, dtype=np.float64),

@@ -64,6 +64,7 @@ import heapq
 import math
 import os
 import shutil
+import statistics
 import subprocess
 import threading
 import time
@@ -184,8 +185,10 @@ def clip_controls(controls: FloatArray, x0: FloatArray, cfg: PlannerConfig) -> t
     w_cmd in [-w_max, w_max] and the angular acceleration (w_{i+1} - w_i)/dt = (w_cmd - w_i)/tau_w in
     [-a_max, a_max]. Returns (clipped controls, states (..., N+1, 5))."""
     u = np.array(controls, dtype=float, copy=True)
-    if u.ndim < 2 or u.shape[-1] != 2 or np.ndim(x0) < 1 or np.shape(x0)[-1] != 5:
-        raise ValueError(f"clip_controls needs controls (..., N, 2) and x0 (..., 5), got {u.shape} and {np.shape(x0)}")
+    if u.ndim < 2 or u.shape[-1] != 2:
+        raise ValueError(f"clip_controls' controls must have shape (..., N, 2), got {u.shape}")
+    if np.ndim(x0) < 1 or np.shape(x0)[-1] != 5:
+        raise ValueError(f"clip_controls' x0 must have shape (..., 5), got {np.shape(x0)}")
     if u.ndim == 2 and np.ndim(x0) == 1:
         return _clip_single(u, np.asarray(x0, dtype=float), cfg)
     if u.ndim > 2 and np.ndim(x0) == 1:
@@ -306,11 +309,12 @@ _BUDGET_WINDOW = 20  # solves whose measured times the time-budget model reads
 
 
 def _upper(times: collections.deque[float]) -> float:
-    """The second largest of ``times`` (the largest while there is one): a high estimate that ignores one
-    outlier."""
+    """A high estimate of the next of ``times`` that one outlier does not move: the second largest, or the
+    latest if larger but clipped at 3x the median (a slowdown counts at once, up to 3x; a stall is ignored;
+    the largest while there is only one)."""
     if len(times) < 2:
         return times[-1] if times else 0.0
-    return heapq.nlargest(2, times)[1]
+    return max(heapq.nlargest(2, times)[1], min(times[-1], 3.0 * statistics.median(times)))
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -1304,6 +1308,9 @@ class _GradientSolver:
         can become active (``live``: |c - p_0| - reach_i - d_safe - c_j sqrt(lambda_max) <= 0.25 m, else it
         holds for every feasible rollout), ranked by the same margin measured from the warm start's position
         at step i (``guess``; p_0 without one); the ``kc`` most threatening get a slot."""
+        data.check_steps(self.n, f"the NLP (prediction_horizon {self.n})")
+        if guess is not None and np.shape(guess.states) != (self.n + 1, 5):
+            raise ValueError(f"the guess' states must have shape {(self.n + 1, 5)}, got {np.shape(guess.states)}")
         rel = self.risk_obstacles(data)
         lay = self._layout(data, rel.size)
         cfg, r, n = self.cfg, self.cfg.risk, self.n
@@ -1503,11 +1510,11 @@ class _GradientSolver:
     def _budget_iterations(self, nlp: _StageNlp, seconds: float, iterations: int, setup: float) -> None:
         """Keep (setup + max_iter x time per iteration) within the budget ``max_solve_ms``. IPOPT also stops
         at its wall-time limit; fatrop has none, so its iteration limit is what bounds a solve. The time per
-        iteration and the setup time (building the parameters) are the second largest of the last
-        ``_BUDGET_WINDOW`` measured ones: an upper estimate that one stall (the process preempted, a page
-        fault) does not move, where a decaying maximum let a single 0.4 s step cap the iterations of the next
-        hundred solves. The limit is lowered (never below 3) when max_iter iterations would not fit, and raised
-        back toward ``max_iter`` when they would."""
+        iteration and the setup time (building the parameters) are high estimates from the last
+        ``_BUDGET_WINDOW`` measured ones (``_upper``: the second largest, or the latest up to 3x the median)
+        that one stall (the process preempted, a page fault) does not move, where a decaying maximum let a
+        single 0.4 s step cap the iterations of the next hundred solves. The limit is lowered (never below 3)
+        when max_iter iterations would not fit, and raised back toward ``max_iter`` when they would."""
         if iterations <= 0:
             return
         self._iter_times.append(seconds / iterations)
@@ -1524,6 +1531,8 @@ class _GradientSolver:
         """Initial slacks (N, 2): max(0, -min g_ij) over the moving-obstacle and the static-point slots at the
         guess positions."""
         r = self.cfg.risk
+        if np.shape(states) != (self._cons.shape[0] + 1, 5):
+            raise ValueError(f"states must have shape {(self._cons.shape[0] + 1, 5)}, got {np.shape(states)}")
         return _slot_slacks(frozen(states[1:, 0]), frozen(states[1:, 1]), self._cons,
                             r.constraint == "chance", float(r.k_sigma), float(self._kappa), rk.DELTA_D**2)
 
