@@ -315,3 +315,33 @@ def test_thin_points_rejects_mismatched_radii():
 
     with pytest.raises(ValueError, match="thin_points needs points"):
         thin_points(np.zeros((2, 2)), np.zeros(3), np.zeros(2), radius=1.0, max_points=2, spacing=0.1)
+
+
+_BOUNDS_SCRIPT = r"""
+from riskmpc.bench.speed import speed_scenario
+from riskmpc.planning.dwa import DWAPlanner
+from riskmpc.planning.planner import Planner
+from riskmpc.world.simulator import World
+
+for solver, predictor, n in (("ipopt", "neural", 3), ("sampling", "cv", 3), ("dwa", "none", 2), ("ipopt", "cv", 0)):
+    cfg = speed_scenario(n, steps=30, solver="ipopt" if solver == "dwa" else solver, predictor=predictor)
+    planner = DWAPlanner(cfg.planner) if solver == "dwa" else Planner(cfg.planner)
+    world = World(cfg)
+    obs, _ = world.reset(seed=cfg.seed)
+    for _ in range(cfg.steps):
+        obs, *_ = world.step(planner.plan(obs).control)
+print("ok")
+"""
+
+
+@pytest.mark.slow
+def test_closed_loops_run_under_numba_bounds_checks(tmp_path):
+    """numba does no bounds checks by default: the kernels rely on their callers' shape checks. Closed loops
+    (ipopt + neural, sampling, DWA, no obstacles) with the kernels compiled with bounds checks
+    (NUMBA_BOUNDSCHECK=1, in a separate cache) raise no IndexError."""
+    import os
+
+    env = {**os.environ, "NUMBA_BOUNDSCHECK": "1", "NUMBA_CACHE_DIR": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", _BOUNDS_SCRIPT], capture_output=True, text=True, timeout=900,
+                         env=env)
+    assert out.returncode == 0 and "ok" in out.stdout, out.stdout + out.stderr[-3000:]
