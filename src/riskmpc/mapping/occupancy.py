@@ -62,7 +62,7 @@ class OccupancyGridMap:
         self._d_free = logit(cfg.p_free) - self._l0
         self._l = np.full((self._ny, self._nx), self._l0)
         self._mark = np.zeros(self._ny * self._nx, dtype=np.uint8)  # scratch of ``update``
-        self._touched = np.zeros(self._ny * self._nx + 1, dtype=np.intp)  # scratch: the cells a scan updated
+        self._touched = np.zeros(self._ny * self._nx, dtype=np.intp)  # scratch: the cells a scan updated
         self._p = _probability(self._l)  # kept with l: a scan recomputes the cells it touched only
 
     # ------------------------------------------------------------------ geometry
@@ -197,7 +197,7 @@ def _apply_scan(l: np.ndarray, mark: np.ndarray, touched: np.ndarray, x: float, 
     min(range, max_range); a sample inside the grid marks its cell free; a reading below ``max_range`` marks
     its end point's cell hit (hit wins). Each marked cell then gets its one increment and the clamp.
     ``mark`` (ny nx,) is zero on entry and on return (scratch kept between scans: no allocation of the grid);
-    ``touched`` (ny nx + 1,) receives the updated cells, each once: returns their number."""
+    ``touched`` (ny nx,) receives the updated cells, each once: returns their number."""
     cx = (x - ox) / res
     cy = (y - oy) / res
     nb = ranges.shape[0]

@@ -660,9 +660,13 @@ class AcadosSolver(_GradientSolver):
         self._ocps: dict[_Layout, _Ocp] = {}
         self._ocp_errors: dict[_Layout, AcadosUnavailable] = {}
         self._ocp: _Ocp | None = None
-        # the compiled stage rows now, not in the first solve (see ``riskmpc._kernels``)
-        _stage_rows(frozen(np.zeros(3)), 0, 0, 0, frozen(np.zeros(5)), frozen(np.zeros((1, 1))), _FAR,
-                    np.empty((1, 4)))
+
+    def _compile_kernels(self) -> tuple[ProblemData, Guess, FloatArray, _Layout]:
+        """The solver's kernels (``_GradientSolver._compile_kernels``) and the stage rows, through the calls a
+        solve makes."""
+        data, guess, p, lay = super()._compile_kernels()
+        stage_parameters(p, lay, data.x0, self.window.patches(data, guess.states[:, :2]))
+        return data, guess, p, lay
 
     @property
     def nlp_plugin(self) -> str:

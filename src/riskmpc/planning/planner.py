@@ -266,8 +266,6 @@ def compile_kernels() -> None:
                       tracks=[track], scan=scan)
     prediction = ConstantVelocityPredictor().predict([track], cfg.prediction_horizon, cfg.dt, now=0.1)
     pts, rad = perceived_static_points(obs, grid.as_grid(), cfg)
-    static_points(np.ones((2, 2)), (0.0, 0.0), 0.5, np.zeros(2), radius=1.0, max_points=1, spacing=0.1,
-                  threshold=0.5)  # a caller's writable grid
     x0 = obs.robot.as_array()
     data = ProblemData(x0=x0, u_prev=np.zeros(2), goal=np.ones(2), psi_ref=0.0, obs_mean=prediction.mean,
                        obs_cov=prediction.cov, obs_radius=prediction.radii, static_xy=pts, static_radius=rad,

@@ -190,7 +190,7 @@ def clip_controls(controls: FloatArray, x0: FloatArray, cfg: PlannerConfig) -> t
     if np.ndim(x0) < 1 or np.shape(x0)[-1] != 5:
         raise ValueError(f"clip_controls' x0 must have shape (..., 5), got {np.shape(x0)}")
     if u.ndim == 2 and np.ndim(x0) == 1:
-        return _clip_single(u, np.asarray(x0, dtype=float), cfg)
+        return _clip_single(u, x0, cfg)
     if u.ndim > 2 and np.ndim(x0) == 1:
         lead, n = u.shape[:-2], u.shape[-2]
         flat = u.reshape(-1, n, 2)
@@ -469,9 +469,6 @@ class ReachWindow:
         self.axis: FloatArray = np.asarray(self.h * np.arange(self.nodes), dtype=np.float64)
         self._kernels: dict[tuple[int, int, int], tuple[FloatArray, int, int]] = {}
         self._axis_blur: dict[int, FloatArray] = {}  # grid axis length -> its (n, n) blur matrix
-        # compile (or load from numba's cache) the patch kernels now, not in the first solve's time budget
-        cells = _patch_cells(frozen(np.zeros((1, 2))), 0.0, 0.0, self.axis)
-        _patch_values(np.zeros((2, 2)), *cells[:2], *cells[4:], 0.0, 0.0, self.axis, np.empty((1, 6)))
 
     def _frame(self, data: ProblemData) -> tuple[float, float, float]:
         if data.occupancy is not None:
@@ -1182,8 +1179,7 @@ class _GradientSolver:
         self.codegen_error: str | None = None
         self._kappa = rk.chance_quantile(cfg.risk.chance_epsilon)
         self._dropped = 0
-        self._t_iter = 0.0  # s, estimate of the time of one iteration (see _budget_iterations)
-        self._t_setup = 0.0  # s, estimate of the time before the solver call
+        # measured time per iteration and time before the solver call (s) of the last solves (_budget_iterations)
         self._iter_times: collections.deque[float] = collections.deque(maxlen=_BUDGET_WINDOW)
         self._setup_times: collections.deque[float] = collections.deque(maxlen=_BUDGET_WINDOW)
         self.last_stats: dict[str, Any] = {}
@@ -1278,10 +1274,12 @@ class _GradientSolver:
         return "vm" if self._nlp is None else self._nlp.variant
 
     # ------------------------------------------------------------------ parameters
-    def _compile_kernels(self) -> None:
+    def _compile_kernels(self) -> tuple[ProblemData, Guess, FloatArray, _Layout]:
         """Compile (or load from numba's cache) the kernels of a solve now, not in the first solve's time budget:
-        the constraint slots, the slack guess and the rollout on a one-obstacle problem, through the calls a
-        solve makes (the same argument types; ``riskmpc._kernels``). Leaves no state a solve reads."""
+        the constraint slots, the slack guess, the rollout, the map patches and the exact cost on a one-obstacle
+        problem, through the calls a solve makes (the same argument types; ``riskmpc._kernels``). Leaves no
+        state a solve reads; returns the problem, its guess and its parameters (table=False) and layout, for a
+        subclass' own kernels."""
         m = min(1, self._static_capacity)
         data = ProblemData(
             x0=np.zeros(5), u_prev=np.zeros(2), goal=np.ones(2), psi_ref=0.0, obs_mean=np.ones((1, self.n, 2)),
@@ -1290,13 +1288,15 @@ class _GradientSolver:
             occupancy=OccupancyGrid(probabilities=np.full((2, 2), 0.5), origin=(0.0, 0.0), resolution=0.5),
         )
         guess = cold_guess(data, self.cfg)
-        self.parameters(data, guess, table=False)
         self.parameters(data, None, table=False)
+        p, lay = self.parameters(data, guess, table=False)
         if self._use_slack:
             self._slack_guess(guess.states)
+        self.window.patches(data, guess.states[:, :2])
         evaluate_costs(guess.states[None], guess.controls[None], data, self.cfg)  # slacks, risk, map cells
         self._cons = np.zeros((self.n, 0, _CONS))
         self._dropped = 0
+        return data, guess, p, lay
 
     def parameters(self, data: ProblemData, guess: Guess | None = None, *, table: bool = True
                    ) -> tuple[FloatArray, _Layout]:
@@ -1519,10 +1519,8 @@ class _GradientSolver:
             return
         self._iter_times.append(seconds / iterations)
         self._setup_times.append(setup)
-        self._t_iter = _upper(self._iter_times)
-        self._t_setup = _upper(self._setup_times)
         sc = self.cfg.solver
-        fit = int(0.9 * (sc.max_solve_ms / 1e3 - 2.0 * self._t_setup) / self._t_iter)
+        fit = int(0.9 * (sc.max_solve_ms / 1e3 - 2.0 * _upper(self._setup_times)) / _upper(self._iter_times))
         target = next((lv for lv in iteration_levels(sc.max_iter) if lv <= fit), 3)
         if target < nlp.max_iter or (target > nlp.max_iter and fit >= 1.5 * target):
             nlp.set_max_iter(target)
