@@ -176,10 +176,10 @@ def test_the_default_planner_crosses_five_orca_humans():
 @given(k=st.floats(0.1, 5.0), seed=st.integers(0, 100))
 def test_speed_slack_weighs_each_steps_moving_slack_by_the_robots_speed(k: float, seed: int):
     """``speed_slack`` = k: the score of a plan grows by slack_weight sum_i w_i s_i k |v_i| / v_max over the
-    default's (w_i the safety profile, s_i the moving-obstacle slack of step i, v_i the speed there); off (0)
-    by default, and a plan with no slack scores the same either way."""
-    base = PlannerConfig()
-    assert solver_options(base, LatticeOptions).speed_slack == 0.0
+    paper's (speed_slack = 0; w_i the safety profile, s_i the moving-obstacle slack of step i, v_i the speed
+    there); the default is 2, and a plan with no slack scores the same either way."""
+    assert solver_options(PlannerConfig(), LatticeOptions).speed_slack == 2.0
+    base = planner_config({}, solver={"speed_slack": 0.0})
     cfg = planner_config({}, solver={"speed_slack": k})
     data = _data(base, [_walker(base, (2.0, 0.1), (-0.8, 0.0))])
     rng = np.random.default_rng(seed)

@@ -216,7 +216,7 @@ class LatticeOptions(SolverOptions):
     discount: Annotated[float, Field(gt=0, le=1)] = 0.9  # per step after hard_time
     # the moving-obstacle slack of step i weighs 1 + speed_slack |v_i| / v_max: breaking a person's safety
     # constraint at speed costs more than doing it slowly (0: the paper's penalty; see docs/solvers.md)
-    speed_slack: NonNegFloat = 0.0
+    speed_slack: NonNegFloat = 2.0
     seed: int = 0
 
 

@@ -32,7 +32,7 @@ scores (the plan's report still evaluates the paper's cost on the planner's pred
 3. **Time-weighted safety.** The safety penalty counts at full weight up to ``hard_time`` s ahead and decays
    by ``discount`` per step after it, so that what will happen soon dominates the choice while a collision
    predicted 3 s ahead still rules out a plan that cannot escape it later (a unicycle needs 1.5-2 s to get out
-   of a person's way). With ``speed_slack`` > 0 (off by default) the moving-obstacle slack of a step also
+   of a person's way). With ``speed_slack`` > 0 (2 by default) the moving-obstacle slack of a step also
    weighs 1 + speed_slack |v| / v_max, so that among plans that cannot keep a person's constraint the slower
    ones win.
 
