@@ -10,6 +10,7 @@ import pytest
 from riskmpc.data.ethucy import Recording, Segment, load_ucy
 from riskmpc.planning.dwa import DWAPlanner
 from riskmpc.scenario import load_config
+from riskmpc.types import Control
 from riskmpc.world.replay import (
     ReplayObstacles,
     busiest_point,
@@ -146,3 +147,49 @@ def test_real_ucy_recording_is_deterministic_and_runs():
     assert math.isfinite(world.clearance()[0])
     log = run_episode(cfg, DWAPlanner(cfg.planner), obstacles=src)
     np.testing.assert_array_equal(np.isnan(log.obstacle_positions[0]), np.isnan(a.positions[0]))
+
+
+
+def _still_world(positions: np.ndarray):  # noqa: ANN202
+    cfg = load_config("paper", {
+        "steps": positions.shape[0] - 1,
+        "world": {"size": (10.0, 10.0), "goal": (9.0, 9.0), "static_obstacles": [], "moving_obstacles": [],
+                  "robot": {"initial_state": (5.0, 5.0, 0.0, 0.0, 0.0), "noise_v": 0.0, "noise_w": 0.0}},
+        "planner": {"grid": {"size": (10.0, 10.0)}},
+    })
+    world = World(cfg, obstacles=ReplayObstacles(positions, cfg.world.dt))
+    world.reset(seed=0)
+    return world
+
+
+@pytest.mark.parametrize("gap", [False, True])
+def test_a_pedestrian_appearing_on_the_robot_is_scored_only_once_clear_of_it(gap: bool):
+    """A recorded track that starts (or resumes after a gap) overlapping the robot is no collision until it has
+    been clear of the robot; contact after that is. The robot stands still at (5, 5) (radius r_R); the walker
+    (0.3 m) appears on it at step 2, walks off along +x at 2 m/s, turns round at step 8 and walks back into it."""
+    dt = 0.15
+    x = np.full(20, np.nan)
+    x[2:9] = 5.0 + 2.0 * dt * np.arange(7)
+    x[9:] = x[8] - 2.0 * dt * np.arange(1, 12)
+    if gap:
+        x[0] = 2.0  # seen far away, gone at step 1, back on the robot at step 2
+    pos = np.stack([x, np.full(20, 5.0)], axis=-1)[:, None, :]
+    world = _still_world(pos)
+    stay = world.cfg.robot.initial_state
+    outcomes = []
+    for _ in range(19):
+        _, _, terminated, _, info = world.step(Control(0.0, 0.0))
+        world.state[:] = stay  # hold the robot exactly in place
+        outcomes.append((bool(world.unscored[0]), bool(info["collision"]), info["clearance"]))
+        if terminated:
+            break
+    per = lambda k: abs(x[k] - 5.0) - 0.3 - world.cfg.robot.radius  # noqa: E731
+    first_touch = 2
+    assert outcomes[first_touch - 1][0] and not outcomes[first_touch - 1][1]  # after step 1: appeared on it
+    assert math.isinf(outcomes[first_touch - 1][2])  # nothing scored is left in the world
+    clear = next(k for k in range(2, 20) if per(k) >= 0)
+    for k in range(first_touch, clear):
+        assert outcomes[k - 1][0] and not outcomes[k - 1][1], k
+    back = next(k for k in range(clear, 20) if per(k) < 0)
+    assert outcomes[back - 1][1] and not outcomes[back - 1][0]
+    assert not any(c for _, c, _ in outcomes[: back - 1])

@@ -51,18 +51,24 @@ class World:
         self.obstacles = obstacles
         self.state = np.asarray(w.robot.initial_state, dtype=float)
         self.k = 0
+        self._present = np.zeros(self.obstacles.num_obstacles, dtype=bool)
+        self._unscored = np.zeros(self.obstacles.num_obstacles, dtype=bool)
 
     @property
     def time(self) -> float:
         return self.k * self.cfg.dt
 
     def clearance(self, xy: Any | None = None) -> tuple[float, np.ndarray]:
-        """Minimum surface distance from the robot disc to any obstacle (m) and per moving obstacle (J,)."""
+        """Minimum surface distance from the robot disc to any obstacle (m) and per moving obstacle (J,).
+
+        At the robot's own position (``xy`` None) the minimum leaves out the obstacles that appeared in
+        contact with the robot and have not been clear of it since (``unscored``)."""
         p = self.state[:2] if xy is None else np.asarray(xy, float)
         r = self.cfg.robot.radius
         pos = self.obstacles.positions
         per = np.hypot(pos[:, 0] - p[0], pos[:, 1] - p[1]) - self.obstacles.radii - r if len(pos) else np.zeros(0)
-        present = per[np.isfinite(per)]
+        scored = per if xy is not None or not self._unscored.any() else per[~self._unscored]
+        present = scored[np.isfinite(scored)]
         best = float(present.min()) if present.size else math.inf
         if self.static_map.num_shapes:
             best = min(best, float(self.static_map.clearance(p[None], r)[0]))
@@ -85,6 +91,31 @@ class World:
             goal_heading=self.cfg.goal_heading,
         )
 
+    @property
+    def unscored(self) -> np.ndarray:
+        """(J,) bool: the obstacles whose contact with the robot does not count as a collision.
+
+        An obstacle that appears (enters the world, or a recorded track starts or resumes after a gap) already
+        overlapping the robot could not have been seen or avoided by any planner: in a replayed recording it
+        is where an annotation begins, not a person who walked into the robot. Such an obstacle is not scored
+        until it has been clear of the robot once (or has left); from then on every contact is a collision."""
+        return self._unscored.copy()
+
+    def _track_appearances(self) -> None:
+        pos = self.obstacles.positions
+        n = len(pos)
+        if self._present.shape != (n,):
+            self._present = np.zeros(n, dtype=bool)
+            self._unscored = np.zeros(n, dtype=bool)
+        if n == 0:
+            return
+        p = self.state[:2]
+        per = np.hypot(pos[:, 0] - p[0], pos[:, 1] - p[1]) - self.obstacles.radii - self.cfg.robot.radius
+        present = np.isfinite(per)
+        touching = present & (per < 0.0)
+        self._unscored = touching & (self._unscored | ~self._present)
+        self._present = present
+
     def goal_distance(self) -> float:
         return float(math.hypot(self.state[0] - self.cfg.goal[0], self.state[1] - self.cfg.goal[1]))
 
@@ -94,6 +125,9 @@ class World:
         self.tracker.reset()
         self.state = np.asarray(self.cfg.robot.initial_state, dtype=float)
         self.k = 0
+        self._present = np.zeros(self.obstacles.num_obstacles, dtype=bool)
+        self._unscored = np.zeros(self.obstacles.num_obstacles, dtype=bool)
+        self._track_appearances()
         return self.observe(), {"clearance": self.clearance()[0]}
 
     def step(self, control: Control) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
@@ -108,6 +142,7 @@ class World:
         self.state = step(self.state, u, self.cfg.dt, self.params, noise)
         self.obstacles.step()
         self.k += 1
+        self._track_appearances()
         clearance, _ = self.clearance()
         collided = clearance < 0.0
         reached = self.goal_distance() <= self.cfg.goal_tolerance
@@ -155,6 +190,7 @@ def run_episode(
     snaps: list[RiskSnapshot] = []
     predictor: str = scenario.planner.predictor.type  # the planner's own name for it, from its diagnostics
     outcome = "timeout"
+    unscored = world.unscored
     bar = tqdm(total=kmax, desc=scenario.name, disable=not progress, leave=False, unit="step")
     for k in range(kmax):
         result = planner.plan(obs)
@@ -182,6 +218,7 @@ def run_episode(
         states.append(world.state.copy())
         obst.append(world.obstacles.positions.copy())
         clearance.append(info["clearance"])
+        unscored |= world.unscored
         bar.update(1)
         if info["collision"]:
             outcome = "collision"
@@ -226,5 +263,6 @@ def run_episode(
             "v_min": cfg_p.v_min,
             "v_max": cfg_p.v_max,
             "w_max": cfg_p.w_max,
+            "unscored_contacts": int(unscored.sum()),  # obstacles that appeared in contact (World.unscored)
         },
     )
