@@ -34,6 +34,7 @@ import contextlib
 import json
 import math
 import threading
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -42,7 +43,7 @@ import numba
 import numpy as np
 
 from riskmpc.kernels import frozen
-from riskmpc.prediction.neural.constants import CHOL_EPS, CHOL_SHIFT, HISTORY_FEATURES
+from riskmpc.prediction.neural.constants import CHOL_EPS, CHOL_SHIFT, HISTORY_FEATURES, NEIGHBOUR_FEATURES
 
 if TYPE_CHECKING:  # torch only where a model is copied: loading weights (``NumpyEnsemble.load``) needs none
     import torch
@@ -133,6 +134,68 @@ class _Recurrent(NamedTuple):
     w_hh: list[np.ndarray]
     b_hn: np.ndarray
     hh_finite: bool
+
+
+def _weight_shapes(header: dict[str, Any]) -> dict[str, tuple[int, ...]]:
+    """The shape of every array of a weights file with this header (``NumpyEnsemble.save``)."""
+    m, h, p = header["members"], header["hidden"], header["pred_length"]
+    code = 2 * h if header["neighbours"] else h  # the history code, and the neighbours' beside it
+    shapes: dict[str, tuple[int, ...]] = {
+        "scale": (m,), "steps": (p, 1), "head1_w": (m, code, 2 * h), "head1_b": (m, 1, 2 * h),
+        "head2_w": (m, 2 * h, 5 * p), "head2_b": (m, 1, 5 * p),
+    }
+    if header["arch"] in ("gru", "lstm"):
+        widths = [2 * h, h] if header["arch"] == "gru" else [4 * h]
+        if len(header["rnn"]) != header["layers"] or any(r.get("blocks") != len(widths) for r in header["rnn"]):
+            raise KeyError("rnn")
+        for i in range(header["layers"]):
+            for j, w in enumerate(widths):
+                shapes[f"rnn{i}_w_ih{j}"] = (m, HISTORY_FEATURES if i == 0 else h, w)
+                shapes[f"rnn{i}_b_i{j}"] = (m, 1, w)
+                shapes[f"rnn{i}_w_hh{j}"] = (m, h, w)
+            shapes[f"rnn{i}_b_hn"] = (m, 1, widths[-1])
+    else:
+        for i in range(header["mlp"]):
+            shapes[f"mlp{i}_w"] = (m, (header["obs_length"] - 1) * HISTORY_FEATURES if i == 0 else h, h)
+            shapes[f"mlp{i}_b"] = (m, 1, h)
+    if header["neighbours"]:
+        shapes.update({"social0_w": (m, NEIGHBOUR_FEATURES, h), "social0_b": (m, 1, h), "social1_w": (m, h, h),
+                       "social1_b": (m, 1, h)})
+    return shapes
+
+
+def _check_weights(path: Path, header: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+    """ValueError naming ``path`` unless the header's architecture is complete and valid and every array it
+    implies is there, float32 and of its shape (the kernels do no bounds checks: a wrong shape must not
+    reach them)."""
+    for key in (*_SCALARS, "rnn", "mlp", "social", "metadata"):
+        if key not in header:
+            raise ValueError(f"{path}: the weights file's header lacks {key!r}")
+    ints = ("obs_length", "pred_length", "neighbours", "members", "hidden", "layers", "rows_single_thread", "mlp",
+            "social")
+    for key in ints:
+        v = header[key]
+        if isinstance(v, bool) or not isinstance(v, int) or v < (0 if key in ("neighbours", "mlp", "social") else 1):
+            raise ValueError(f"{path}: the weights file's header has {key} = {v!r}")
+    if header["arch"] not in ("gru", "lstm", "mlp") or not isinstance(header["rnn"], list) \
+            or not isinstance(header["metadata"], dict) or header["obs_length"] < 2:
+        raise ValueError(f"{path}: the weights file's header names no valid architecture "
+                         f"(arch {header['arch']!r}, obs_length {header['obs_length']!r})")
+    try:
+        shapes = _weight_shapes(header)
+    except (KeyError, TypeError, AttributeError):
+        raise ValueError(f"{path}: the weights file's header has an invalid 'rnn' list {header['rnn']!r}") from None
+    for name, shape in shapes.items():
+        a = arrays.get(name)
+        if a is None:
+            raise ValueError(f"{path}: the weights file lacks the array {name!r}")
+        if a.dtype != F32 or a.shape != shape:
+            raise ValueError(f"{path}: {name} has shape {a.shape} and dtype {a.dtype}, the architecture of its header"
+                             f" ({header['arch']}, hidden {header['hidden']}, {header['members']} members) needs"
+                             f" {shape} float32")
+    extra = sorted(set(arrays) - set(shapes))
+    if extra:
+        raise ValueError(f"{path}: the weights file holds arrays its header does not name: {', '.join(extra)}")
 
 
 class NumpyEnsemble:
@@ -270,16 +333,21 @@ class NumpyEnsemble:
 
     @classmethod
     def load(cls, path: str | Path) -> tuple[NumpyEnsemble, dict[str, Any]]:
-        """The ensemble and the metadata of a weights file written by ``save`` (ValueError naming the file if it
-        is not one)."""
+        """The ensemble and the metadata of a weights file written by ``save``. A file that is not one
+        (truncated, foreign, holding pickled objects, another format version) or whose arrays do not fit the
+        architecture its header names raises a ValueError naming the file and the fault."""
         try:
             with np.load(Path(path), allow_pickle=False) as z:
                 header = json.loads(str(z["header"]))
                 arrays = {k: np.ascontiguousarray(z[k]) for k in z.files if k != "header"}
-        except (OSError, KeyError, ValueError) as exc:
-            raise ValueError(f"{path}: not a riskmpc weights file ({exc})") from None
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            # np.load raises ValueError for pickled objects (allow_pickle=False) and for foreign bytes
+            raise ValueError(f"{path}: not a riskmpc weights file ({type(exc).__name__}: {exc})") from None
+        if not isinstance(header, dict):
+            raise ValueError(f"{path}: not a riskmpc weights file (its header is a {type(header).__name__})")
         if header.get("format") != WEIGHTS_FORMAT:
             raise ValueError(f"{path}: weights format {header.get('format')!r}, this riskmpc reads {WEIGHTS_FORMAT}")
+        _check_weights(Path(path), header, arrays)
         self = cls.__new__(cls)
         for k in _SCALARS:
             setattr(self, k, header[k])
