@@ -48,15 +48,19 @@ class InteriorPointSolver:
         options = solver_options(cfg, NlpSolverOptions)
         self.budget = TimeBudget(options.max_solve_ms, options.max_iter)
         self.last_stats: dict[str, Any] = {}
-        self.params.warm_up()
+        # the layout of every problem within the capacities: the NLP ``wait_until_compiled`` prepares
+        self._first_layout = self.params.warm_up()[3]
 
     # ------------------------------------------------------------------ the solver protocol
     def restart(self) -> None:
         """Nothing to restart: the solver is deterministic."""
 
     def wait_until_compiled(self, timeout: float | None = None, fastest: bool = True) -> bool:
-        """Compile the current NLP now and wait for it (``NlpFamily.wait_until_compiled``)."""
-        return self.nlps.wait_until_compiled(timeout, fastest)
+        """Compile the current NLP now and wait for it (``NlpFamily.wait_until_compiled``): called right after
+        construction, the NLP of the solver's capacities (every problem with at most ``obstacle_capacity``
+        obstacles and ``static_capacity`` static points) is built and compiled, so that no later solve of
+        such a problem builds, compiles or loads code. ``timeout`` (s): None waits for the compiler."""
+        return self.nlps.wait_until_compiled(timeout, fastest, self._first_layout)
 
     @property
     def variant(self) -> str:

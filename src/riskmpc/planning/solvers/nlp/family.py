@@ -68,10 +68,16 @@ class NlpFamily:
             if err is not None:
                 self.codegen_error = err
 
-    def wait_until_compiled(self, timeout: float | None = None, fastest: bool = True) -> bool:
+    def wait_until_compiled(self, timeout: float | None = None, fastest: bool = True,
+                            layout: Layout | None = None) -> bool:
         """Compile the current NLP now (if codegen is on) and block until a library is loaded (with
-        ``fastest``, the inline one). Returns whether the solver now runs compiled code. For benchmarks and
-        start-up; a robot need not call it (the compilation then runs in the background)."""
+        ``fastest``, the inline one). Before any solve the current NLP is the one of ``layout``, built now
+        (from the cache's library if it holds one), so that a first solve of that layout neither builds nor
+        compiles. Returns whether the solver now runs compiled code (False with codegen off, or when compiling
+        is impossible: ``codegen_error`` says why, logged at WARNING). For start-up and benchmarks; a robot
+        that does not call it gets its compiled code in the background."""
+        if self.current is None and layout is not None:
+            self.get(layout)
         nlp = self.current
         if nlp is None or not self.options.codegen:
             return False

@@ -18,6 +18,7 @@ on preallocated NumPy arrays.
 from __future__ import annotations
 
 import hashlib
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +33,7 @@ from riskmpc.model.limits import angular_acceleration, command_bounds
 from riskmpc.planning.costs import COST_TERMS
 from riskmpc.planning.costs.base import StageSymbols
 from riskmpc.planning.risk import CasadiOps, chance_quantile, collision_risk, safety_margin
-from riskmpc.planning.solvers.nlp.codegen import BackgroundCompile, find_compiler
+from riskmpc.planning.solvers.nlp.codegen import BackgroundCompile, check_library, discard_library, find_compiler
 from riskmpc.planning.solvers.nlp.layout import CONS, FAR, Layout, index
 from riskmpc.planning.solvers.nlp.window import ReachWindow
 from riskmpc.types import FloatArray
@@ -41,6 +42,8 @@ if TYPE_CHECKING:
     from typing_extensions import Buffer  # ndarray supports the buffer protocol; NumPy's stubs say so only for 3.12+
 
 __all__ = ["FORMULATION", "StageNlp", "StepFunctions", "safety_rows", "step_functions"]
+
+_log = logging.getLogger(__name__)
 
 FORMULATION = "stage-nlp-2"  # bump when the NLP changes in a way the C cache key would not see
 
@@ -275,6 +278,8 @@ class StageNlp:
         self._remember()
         self._compile: BackgroundCompile | None = None
         self._key: str | None = None
+        self._failed: str | None = None  # why this NLP cannot be compiled (sticky: no retry at every step)
+        self._rejected: dict[Path, tuple[int, int]] = {}  # unusable libraries that could not be removed
 
     def _bind(self, solver: Any) -> None:
         """Use ``solver`` through a CasADi FunctionBuffer on preallocated NumPy arrays: a call then costs
@@ -373,41 +378,79 @@ class StageNlp:
     def _library(self, cache: Path, variant: str) -> Path:
         return cache / f"riskmpc_{self.plugin}_{self.cache_key(variant)}.so"
 
+    def _usable(self, lib: Path) -> bool:
+        """Whether ``lib`` is there and not known to be unusable (a rejected file counts again once changed)."""
+        try:
+            st = lib.stat()
+        except OSError:
+            return False
+        bad = self._rejected.get(lib)
+        return bad is None or bad != (st.st_size, st.st_mtime_ns)
+
+    def _reject(self, lib: Path, reason: str) -> None:
+        """Delete an unusable library (a WARNING; ``discard_library``), or remember it if it cannot be removed;
+        a library this NLP has just compiled and cannot use ends its compilations (``compile_error``)."""
+        try:
+            st = lib.stat()
+            stamp = (st.st_size, st.st_mtime_ns)
+        except OSError:
+            stamp = (-1, -1)
+        own = self._compile is not None and self._compile.target == lib and self._compile.compiled_here
+        if not discard_library(lib, reason, rebuild=not own):
+            self._rejected[lib] = stamp
+        if own:
+            self._failed = f"the library compiled into {lib} is unusable: {reason}"
+
     def try_load(self, cache: Path) -> bool:
         """Use the best compiled library in the cache: the inline one (fastest), else the compact one with
-        called step functions (quick to compile). Returns whether the solver now runs compiled code."""
+        called step functions (quick to compile). A library whose seal does not match or that CasADi cannot
+        load is deleted (WARNING) and rebuilt later. Returns whether the solver now runs compiled code."""
         if self._compile is not None and not self._compile.done.is_set():
             return self.compiled
         for variant in ("inline", "calls"):
             if variant == self.variant:
                 break
             lib = self._library(cache, variant)
-            if lib.is_file():
-                try:
-                    self._bind(ca.nlpsol(f"riskmpc_{self.plugin}", self.plugin, str(lib), self.opts))
-                    self.variant, self.library = variant, lib
-                    self._remember()
-                    break
-                except RuntimeError:  # a stale or broken library: drop it
-                    lib.unlink(missing_ok=True)
+            if not self._usable(lib):
+                continue
+            bad = check_library(lib)
+            if bad is not None:
+                self._reject(lib, bad)
+                continue
+            try:
+                self._bind(ca.nlpsol(f"riskmpc_{self.plugin}", self.plugin, str(lib), self.opts))
+            except RuntimeError as exc:  # a library of another build of CasADi, or broken past its seal
+                reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                self._reject(lib, f"CasADi cannot load it ({reason[:300]})")
+                continue
+            self.variant, self.library = variant, lib
+            self._remember()
+            _log.info("solver %s runs the compiled library %s", self.plugin, lib.name)
+            break
         return self.compiled
 
     def start_compile(self, cache: Path) -> str | None:
         """Generate the C code of the next variant ("calls", compiled with -O2 in seconds, then "inline",
         -O1, about 20 s for 10 obstacles (3 MB of C; -O2 takes twice as long and is no faster) and about 1.5x
-        faster) and compile it in the background. Returns an error
-        message if that is impossible (no compiler), else None."""
+        faster) and compile it in the background. Returns an error message if that is impossible (no
+        compiler, a cache folder that cannot be created, an earlier failure), else None; the first such error
+        is logged at WARNING and kept (later calls return it at once)."""
+        if self._failed is not None:
+            return self._failed
         if self._compile is not None and not self._compile.done.is_set():
             return None
         if self._compile is not None and self._compile.error:
             return self._compile.error
-        if self.variant == "inline" or self._library(cache, "inline").is_file():
+        if self.variant == "inline" or self._usable(self._library(cache, "inline")):
             return None
-        variant = "calls" if self.variant == "vm" and not self._library(cache, "calls").is_file() else "inline"
+        variant = "calls" if self.variant == "vm" and not self._usable(self._library(cache, "calls")) else "inline"
         cc = find_compiler()
         if cc is None:
-            return "no C compiler found (set CC); using the CasADi virtual machine"
-        cache.mkdir(parents=True, exist_ok=True)
+            return self._fail("no C compiler found (set CC); using the CasADi virtual machine")
+        try:
+            cache.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            return self._fail(f"the cache folder cannot be created ({exc}); using the CasADi virtual machine")
         BackgroundCompile.cleanup(cache)
 
         def source() -> str:
@@ -421,6 +464,11 @@ class StageNlp:
         opt = "-O2" if variant == "calls" else "-O1"
         self._compile = BackgroundCompile(source, self._library(cache, variant), cc, opt)
         return None
+
+    def _fail(self, error: str) -> str:
+        self._failed = error
+        _log.warning("solver %s not compiled: %s", self.plugin, error)
+        return error
 
     @property
     def compile_started(self) -> bool:
@@ -438,4 +486,7 @@ class StageNlp:
 
     @property
     def compile_error(self) -> str | None:
+        """Why this NLP is not (further) compiled, if it cannot be."""
+        if self._failed is not None:
+            return self._failed
         return self._compile.error if self._compile is not None else None
