@@ -121,17 +121,20 @@ def cmd_bench(args: argparse.Namespace) -> int:
     specs = parse_planners(args.planners)
     check_available(specs, make_episode(suite, args.seed).scenario.planner)
     out = Path(args.out) if args.out else _default_out(suite.name)
-    run = run_benchmark(
-        suite, specs, args.episodes, out=out, seed=args.seed, backend=args.backend, workers=args.workers,
-        address=args.address, keep_logs=args.keep_logs, progress=not args.quiet,
-    )
-    print(f"{len(run.completed)} episodes run, {run.skipped} already stored, {len(run.failures)} failed"
-          f" in {run.wall_time:.1f} s -> {run.store_path}", file=info)
-    for f in run.failures[:5]:
-        last = f.error.strip().splitlines()[-1] if f.error.strip() else "?"
-        print(f"  failed: {f.planner} seed {f.seed}: {last}", file=sys.stderr)
-    summary, written = bench_report(out, suite, run.planners, run.seeds, plots=not args.no_plots,
-                                    export=args.export)
+    from riskmpc.bench.store import output_lock
+
+    with output_lock(out):  # the run and its report: a second bench on this folder is refused meanwhile
+        run = run_benchmark(
+            suite, specs, args.episodes, out=out, seed=args.seed, backend=args.backend, workers=args.workers,
+            address=args.address, keep_logs=args.keep_logs, progress=not args.quiet,
+        )
+        print(f"{len(run.completed)} episodes run, {run.skipped} already stored, {len(run.failures)} failed"
+              f" in {run.wall_time:.1f} s -> {run.store_path}", file=info)
+        for f in run.failures[:5]:
+            last = f.error.strip().splitlines()[-1] if f.error.strip() else "?"
+            print(f"  failed: {f.planner} seed {f.seed}: {last}", file=sys.stderr)
+        summary, written = bench_report(out, suite, run.planners, run.seeds, plots=not args.no_plots,
+                                        export=args.export)
     for p in written:
         print(f"wrote {p}", file=info)
     if args.json:

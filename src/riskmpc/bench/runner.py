@@ -17,6 +17,14 @@ Backends:
   local Ray started for the run with ``workers`` CPUs (and shut down after it); a Ray session that is
   already initialised is used as it is. At most twice the cluster's CPUs of tasks are in flight.
 
+Faults (``docs/faults.md``): the run holds the output folder's lock (``riskmpc.bench.store.output_lock``: a
+second run on the same folder is refused); an episode that raises is reported (``TaskFailure``, a WARNING)
+and not stored, so a resumed run retries it; a worker process that dies (killed, out of memory, a crash in
+C) takes the episodes it was running with it: the local pool is restarted and those episodes run again one
+at a time, so that the one that kills its worker again is reported and the others complete; Ray retries a
+task whose worker died (``max_retries``) and reports it if it dies again. A store or episode log that cannot be
+written (read-only folder, full disk) stops the run with a StoreError naming the path.
+
 Within a worker process planners are reused between episodes (an IPOPT solver is built once), keyed by the
 planner, its configuration and the obstacle-capacity bucket, and reset (warm start, grid, sampling seed)
 before each episode, so an episode's result does not depend on which episodes the worker ran before.
@@ -26,10 +34,13 @@ budget (``solver.max_solve_ms``), which depends on the machine's load.
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
+import threading
 import time
 import traceback
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
@@ -39,7 +50,7 @@ from typing import Any
 from tqdm import tqdm
 
 from riskmpc.bench.planners import PlannerSpec, build_planner, parse_planner
-from riskmpc.bench.store import EpisodeRecord, ResultStore
+from riskmpc.bench.store import EpisodeRecord, ResultStore, StoreError, output_lock
 from riskmpc.bench.suites import SuiteSpec, make_episode
 from riskmpc.planning.dwa import DWAPlanner
 from riskmpc.planning.planner import Planner
@@ -48,7 +59,19 @@ __all__ = ["BenchmarkRun", "EpisodeTask", "TaskFailure", "plan_tasks", "run_benc
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 _CACHE_SIZE = 4
-_PLANNER_CACHE: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
+_RAY_RETRIES = 2  # runs of a Ray task after its worker died, before it is reported
+_log = logging.getLogger(__name__)  # failed episodes and dead workers at WARNING
+
+
+class _PlannerCache(threading.local):
+    """The planners of this worker, by key; one cache per thread: a planner is stateful, so two threads
+    running episodes never share one."""
+
+    def __init__(self) -> None:
+        self.planners: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
+
+
+_PLANNERS = _PlannerCache()
 
 
 @dataclass(frozen=True)
@@ -63,12 +86,14 @@ class EpisodeTask:
 
 @dataclass(frozen=True)
 class TaskFailure:
-    """An episode that raised: not stored (a resumed run retries it); ``error`` holds the traceback."""
+    """An episode that raised or whose worker died: not stored (a resumed run retries it); ``error`` holds the
+    traceback or what happened; ``fatal``: the output cannot be written, the run stops."""
 
     suite: str
     planner: str
     seed: int
     error: str
+    fatal: bool = False
 
 
 @dataclass
@@ -92,14 +117,15 @@ def _capacity(num_obstacles: int) -> int:
 
 def _planner_for(spec: PlannerSpec, cfg: Any, num_obstacles: int) -> Planner | DWAPlanner:
     key = (spec.name, cfg.model_dump_json(), _capacity(num_obstacles))
-    planner = _PLANNER_CACHE.get(key)
+    cache = _PLANNERS.planners
+    planner = cache.get(key)
     if planner is None:
         planner = build_planner(spec, cfg)
-        _PLANNER_CACHE[key] = planner
-        while len(_PLANNER_CACHE) > _CACHE_SIZE:
-            _PLANNER_CACHE.popitem(last=False)
+        cache[key] = planner
+        while len(cache) > _CACHE_SIZE:
+            cache.popitem(last=False)
     else:
-        _PLANNER_CACHE.move_to_end(key)
+        cache.move_to_end(key)
     if isinstance(planner, Planner):
         planner.solver.restart()  # as a freshly built planner
     return planner
@@ -127,10 +153,16 @@ def run_task(task: EpisodeTask) -> EpisodeRecord | TaskFailure:
         log_path = None
         if task.log_path is not None:
             path = Path(task.log_path)
-            path.parent.mkdir(parents=True, exist_ok=True)
             log.meta["planner"] = spec.name
             log.meta["suite"] = task.suite.name
-            log.save(path)
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                log.save(path)
+            except OSError as exc:  # a read-only or full output folder: every later episode would fail too
+                with contextlib.suppress(OSError):
+                    path.unlink(missing_ok=True)  # a partly written log
+                return TaskFailure(task.suite.name, task.planner, int(task.seed),
+                                   f"cannot write the episode log {path}: {exc.strerror or exc}", fatal=True)
             log_path = str(path)
         return EpisodeRecord(
             suite=task.suite.name, planner=spec.name, seed=int(task.seed), outcome=str(log.outcome),
@@ -160,7 +192,8 @@ def plan_tasks(
             if s in done[name]:
                 skipped += 1
                 continue
-            log = str((out / "logs" / _log_name(name) / f"seed{s}.npz").resolve()) if s in log_seeds else None
+            # absolute, its links not followed: the log is written where the folder says
+            log = os.path.abspath(out / "logs" / _log_name(name) / f"seed{s}.npz") if s in log_seeds else None
             tasks.append(EpisodeTask(suite, name, int(s), log))
     return tasks, skipped
 
@@ -181,36 +214,74 @@ def _single_threaded_env() -> Iterator[None]:
                 os.environ[k] = v
 
 
+def _died(task: EpisodeTask, how: str) -> TaskFailure:
+    return TaskFailure(task.suite.name, task.planner, int(task.seed),
+                       f"the worker process running this episode died ({how}); not stored, a resumed run retries it")
+
+
 def _run_local(tasks: list[EpisodeTask], workers: int, on_result: Callable[[Any], None]) -> None:
     if workers <= 1 or len(tasks) <= 1:
         for t in tasks:
             on_result(run_task(t))
         return
     import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
+    queue = deque(tasks)
+    suspects: deque[EpisodeTask] = deque()  # in flight when a worker died: run again one at a time
+    limit = 2 * workers
     with _single_threaded_env():  # held while the pool lives: its workers are spawned on demand
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
-        try:
-            pending = set()
-            it = iter(tasks)
-            limit = 2 * workers
-            for t in it:
-                pending.add(pool.submit(run_task, t))
-                if len(pending) >= limit:
-                    break
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in done:
-                    on_result(f.result())
-                for t in it:
-                    pending.add(pool.submit(run_task, t))
-                    if len(pending) >= limit:
-                        break
-        except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-        pool.shutdown(wait=True)
+        while queue or suspects:
+            pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+            pending: dict[Future[Any], EpisodeTask] = {}
+            try:
+                while suspects:  # alone in the pool: a task that kills its worker now is the one
+                    task = suspects[0]
+                    try:
+                        res = pool.submit(run_task, task).result()
+                    except BrokenProcessPool as exc:
+                        suspects.popleft()
+                        _log.warning("the worker running %s seed %d died again; reported as failed", task.planner,
+                                     task.seed)
+                        on_result(_died(task, f"BrokenProcessPool: {exc}"))
+                        break  # a new pool for the rest
+                    suspects.popleft()
+                    on_result(res)
+                if suspects:
+                    pool.shutdown(wait=True, cancel_futures=True)
+                    continue
+                while queue or pending:
+                    while queue and len(pending) < limit:
+                        pending[pool.submit(run_task, queue[0])] = queue[0]
+                        queue.popleft()
+                    done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    broken = False
+                    for f in done:
+                        try:
+                            res = f.result()
+                        except BrokenProcessPool:
+                            broken = True
+                            continue
+                        del pending[f]
+                        on_result(res)
+                    if broken:
+                        raise BrokenProcessPool("a worker process died")
+            except BrokenProcessPool:
+                for f in list(pending):  # finished before the worker died: kept
+                    if f.done() and f.exception() is None:
+                        del pending[f]
+                        on_result(f.result())
+                lost = sorted(pending.values(), key=lambda t: (t.seed, t.planner))
+                _log.warning("a worker process died; %d episodes in flight run again one at a time: %s", len(lost),
+                             ", ".join(f"{t.planner} seed {t.seed}" for t in lost))
+                suspects.extend(lost)
+                pool.shutdown(wait=True, cancel_futures=True)
+                continue
+            except BaseException:
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+            pool.shutdown(wait=True)
 
 
 def _run_ray(tasks: list[EpisodeTask], workers: int, address: str | None, on_result: Callable[[Any], None]) -> None:
@@ -227,21 +298,29 @@ def _run_ray(tasks: list[EpisodeTask], workers: int, address: str | None, on_res
             ray.init(num_cpus=max(1, workers), include_dashboard=False, runtime_env=env, log_to_driver=False)
         started = True
     try:
-        remote = ray.remote(num_cpus=1)(run_task)
+        # a task whose worker died (killed, out of memory) runs again up to _RAY_RETRIES times, then is reported
+        remote = ray.remote(num_cpus=1, max_retries=_RAY_RETRIES)(run_task)
         cpus = int(ray.cluster_resources().get("CPU", max(1, workers)))
         limit = max(2, 2 * cpus)
         it = iter(tasks)
-        pending: list[Any] = []
+        pending: dict[Any, EpisodeTask] = {}
         for t in it:
-            pending.append(remote.remote(t))
+            pending[remote.remote(t)] = t
             if len(pending) >= limit:
                 break
         while pending:
-            done, pending = ray.wait(pending, num_returns=1)
+            done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:
-                on_result(ray.get(ref))
+                task = pending.pop(ref)
+                try:
+                    res = ray.get(ref)
+                except Exception as exc:  # ray.exceptions.WorkerCrashedError, OutOfMemoryError, ...
+                    _log.warning("the Ray worker running %s seed %d died %d times; reported as failed",
+                                 task.planner, task.seed, _RAY_RETRIES + 1)
+                    res = _died(task, f"{type(exc).__name__}: {str(exc).strip()[:300]}")
+                on_result(res)
             for t in it:
-                pending.append(remote.remote(t))
+                pending[remote.remote(t)] = t
                 if len(pending) >= limit:
                     break
     finally:
@@ -281,7 +360,7 @@ def run_benchmark(
     out_dir = Path(out)
     seeds = list(range(seed, seed + episodes))
     t_start = time.perf_counter()
-    with ResultStore(out_dir / "results.sqlite") as store:
+    with output_lock(out_dir), ResultStore(out_dir / "results.sqlite") as store:
         store.register_suite(suite.name, suite.to_json())
         tasks, skipped = plan_tasks(suite, names, seeds, store, out_dir, keep_logs)
         run = BenchmarkRun(store.path, suite, names, seeds, skipped=skipped)
@@ -292,13 +371,17 @@ def run_benchmark(
             if isinstance(res, EpisodeRecord):
                 if res.log is not None:  # stored relative to the output folder, so that it can be moved
                     try:
-                        res = replace(res, log=str(Path(res.log).resolve().relative_to(out_dir.resolve())))
+                        res = replace(res, log=str(Path(res.log).relative_to(os.path.abspath(out_dir))))
                     except ValueError:
                         pass
                 store.add(res)
                 run.completed.append(res)
                 counts[res.outcome] = counts.get(res.outcome, 0) + 1
             else:
+                if res.fatal:
+                    raise StoreError(res.error)
+                last = res.error.strip().splitlines()[-1] if res.error.strip() else "?"
+                _log.warning("episode %s seed %d failed (not stored): %s", res.planner, res.seed, last)
                 run.failures.append(res)
                 counts["failed"] += 1
             bar.set_postfix(counts, refresh=False)

@@ -10,24 +10,91 @@ flight; running the same command again skips every (suite, planner, seed) alread
 
 The ``suites`` table guards resumption: a suite name stored with a different definition is refused, so
 results of two different suite definitions never mix in one table.
+
+A run holds ``output_lock`` on its folder (``DIR/.bench.lock``, ``flock``: released by the system when the
+process dies, even by SIGKILL), so a second ``riskmpc bench`` on the same ``--out`` is refused with a
+StoreError naming the process that holds it. A folder or store that cannot be written (read-only, full disk)
+raises a StoreError naming the path. ``docs/faults.md`` lists these faults.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
+import logging
 import math
+import os
+import socket
 import sqlite3
+import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["EXPORT_FORMATS", "EpisodeRecord", "ResultStore", "StoreError", "export_records", "flat_rows"]
+__all__ = ["EXPORT_FORMATS", "LOCK_NAME", "EpisodeRecord", "ResultStore", "StoreError", "export_records", "flat_rows",
+           "output_lock"]
+
+_log = logging.getLogger(__name__)  # each stored episode at DEBUG
+
+LOCK_NAME = ".bench.lock"
 
 
 class StoreError(ValueError):
-    """The results store cannot be used as asked (e.g. a suite stored with a different definition)."""
+    """The results store cannot be used as asked (e.g. a suite stored with a different definition, an output
+    folder another process is writing to, or one that cannot be written)."""
+
+
+def _why(exc: BaseException) -> str:
+    """The reason of an OS or SQLite error in a few words."""
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror
+    return str(exc) or type(exc).__name__
+
+
+_held = threading.local()  # output folders locked by this thread: ``output_lock`` is re-entrant per thread
+
+
+@contextmanager
+def output_lock(folder: str | Path) -> Iterator[Path]:
+    """Hold the lock of a benchmark output folder (created if needed) while the context lasts: a StoreError
+    if another process (or thread) holds it, naming its process id and host, or if the folder cannot be
+    written. Re-entrant within one thread (``cmd_bench`` holds it around ``run_benchmark``, which takes it)."""
+    out = Path(folder)
+    key = str(out.resolve())
+    held: set[str] = getattr(_held, "folders", set())
+    _held.folders = held
+    if key in held:
+        yield out
+        return
+    path = out / LOCK_NAME
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o644)
+    except OSError as exc:
+        raise StoreError(f"cannot write to the output folder {out}: {_why(exc)}") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
+            raise StoreError(
+                f"{out} is in use by another riskmpc bench ({holder}); wait for it to finish or use another --out"
+            ) from None
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
+        except OSError as exc:
+            raise StoreError(f"cannot write to the output folder {out}: {_why(exc)}") from None
+        held.add(key)
+        try:
+            yield out
+        finally:
+            held.discard(key)
+    finally:
+        os.close(fd)  # releases the lock
 
 
 @dataclass(frozen=True)
@@ -66,7 +133,10 @@ class ResultStore:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise StoreError(f"cannot create the folder of the results store {self.path}: {_why(exc)}") from None
         try:
             self._db = sqlite3.connect(str(self.path), timeout=30.0)
             self._db.execute("PRAGMA journal_mode=WAL")
@@ -77,6 +147,8 @@ class ResultStore:
             )
             self._db.execute("CREATE TABLE IF NOT EXISTS suites (suite TEXT PRIMARY KEY, spec TEXT NOT NULL)")
             self._db.commit()
+        except sqlite3.OperationalError as exc:  # read-only, full, locked or unopenable
+            raise StoreError(f"{self.path}: the results store cannot be written ({exc})") from None
         except sqlite3.DatabaseError as exc:
             raise StoreError(f"{self.path}: not a usable results store ({exc})") from None
 
@@ -94,8 +166,9 @@ class ResultStore:
         """Record the suite's definition, or check it against the stored one (StoreError if it differs)."""
         row = self._db.execute("SELECT spec FROM suites WHERE suite = ?", (suite,)).fetchone()
         if row is None:
-            self._db.execute("INSERT INTO suites (suite, spec) VALUES (?, ?)", (suite, spec_json))
-            self._db.commit()
+            with self._writing():
+                self._db.execute("INSERT INTO suites (suite, spec) VALUES (?, ?)", (suite, spec_json))
+                self._db.commit()
             return
         if json.loads(row[0]) != json.loads(spec_json):
             raise StoreError(
@@ -112,13 +185,28 @@ class ResultStore:
         """Insert one episode and commit at once (an existing row with the same key is replaced)."""
         if not isinstance(record, EpisodeRecord):
             raise ValueError(f"record must be an EpisodeRecord, got {type(record).__name__}")
-        self._db.execute(
-            "INSERT OR REPLACE INTO episodes (suite, planner, seed, outcome, metrics, wall_time, info, log, created)"
-            " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-            (record.suite, record.planner, int(record.seed), record.outcome, _json(record.metrics),
-             float(record.wall_time), _json(record.info), record.log, time.time()),
-        )
-        self._db.commit()
+        with self._writing():
+            self._db.execute(
+                "INSERT OR REPLACE INTO episodes (suite, planner, seed, outcome, metrics, wall_time, info, log,"
+                " created) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (record.suite, record.planner, int(record.seed), record.outcome, _json(record.metrics),
+                 float(record.wall_time), _json(record.info), record.log, time.time()),
+            )
+            self._db.commit()
+        _log.debug("stored %s %s seed %d", record.suite, record.planner, record.seed)
+
+    @contextmanager
+    def _writing(self) -> Iterator[None]:
+        """A write and its commit: a failure (full disk, read-only file) is rolled back (the store keeps every
+        earlier episode) and raised as a StoreError naming the store."""
+        try:
+            yield
+        except sqlite3.OperationalError as exc:
+            try:
+                self._db.rollback()
+            except sqlite3.Error:
+                pass
+            raise StoreError(f"{self.path}: cannot write to the results store ({exc})") from None
 
     def seeds(self, suite: str, planner: str) -> set[int]:
         """Seeds of the episodes stored for (suite, planner)."""
