@@ -85,7 +85,7 @@ def index(lay: Layout) -> Index:
         u[:] = stride * np.arange(n)[:, None] + 7 + ns + np.arange(2)[None, :]
         sl[:] = stride * np.arange(1, n + 1)[:, None] + 7 + np.arange(ns)[None, :]
         bounded = u[:, :1] + 2 + np.arange(ns)[None, :]
-        return Index(x, u, sl, bounded, n * stride + 7 + ns)
+        return _frozen(Index(x, u, sl, bounded, n * stride + 7 + ns))
     o = 0
     for k in range(n + 1):
         x[k] = o + np.arange(7)
@@ -102,4 +102,12 @@ def index(lay: Layout) -> Index:
     bounded = sl.copy()
     if ns:
         bounded[n - 1] = u[n - 1, 0] + lay.nu(n - 1) - ns + np.arange(ns)
-    return Index(x, u, sl, bounded, o)
+    return _frozen(Index(x, u, sl, bounded, o))
+
+
+def _frozen(idx: Index) -> Index:
+    """``idx`` with read-only arrays: ``index`` hands one cached object to every solver of the process (and
+    every thread), so nobody may write into it."""
+    for a in (idx.x, idx.u, idx.s, idx.bounded):
+        a.flags.writeable = False
+    return idx
