@@ -415,3 +415,32 @@ def test_any_corrupted_line_is_read_or_named(tmp_path, line, text):
         ), str(exc)
     else:
         assert rec.num_samples in (4, 5)
+
+
+@pytest.mark.slow
+def test_a_damaged_acados_solver_is_rebuilt_with_a_warning(tmp_path, caplog):
+    from riskmpc.install.acados import AcadosUnavailable, load_template
+
+    try:
+        load_template()
+    except AcadosUnavailable:
+        pytest.skip("acados not installed")
+    from riskmpc.planning.solvers.acados.solver import AcadosSolver
+
+    cfg = paper_planner_config({"solver": {"type": "acados", "codegen_dir": str(tmp_path), "max_solve_ms": 1e5}})
+    cfg, data = problem(cfg, obstacles=1, static=1, seed=1)
+    first = AcadosSolver(cfg)
+    assert first.wait_until_compiled()  # before any solve: the OCP of the capacities, built now
+    ref = first.solve(data, cold_guess(data, cfg))
+    (lib,) = tmp_path.rglob("libacados_ocp_solver_*.so")
+    assert check_library(lib) is None
+    damaged = lib.with_name("damaged.tmp")
+    damaged.write_bytes(lib.read_bytes()[:1000])
+    os.replace(damaged, lib)
+    with caplog.at_level(logging.WARNING, logger="riskmpc"):
+        again = AcadosSolver(cfg)
+        out = again.solve(data, cold_guess(data, cfg))
+    assert check_library(lib) is None and again._ocp is not None and again._ocp.compiled_now
+    np.testing.assert_array_equal(out.controls, ref.controls)
+    (warning,) = _warnings(caplog)
+    assert warning.startswith(f"compiled library {lib} deleted, it will be rebuilt") and "truncated" in warning

@@ -26,6 +26,7 @@ import fcntl
 import hashlib
 import io
 import json
+import logging
 import os
 import shutil
 import sys
@@ -43,13 +44,15 @@ from riskmpc.kernels import frozen
 from riskmpc.model.dynamics import symbolic_step
 from riskmpc.planning.costs import COST_TERMS
 from riskmpc.planning.costs.base import StageSymbols
-from riskmpc.planning.solvers.nlp.codegen import codegen_cache_dir
+from riskmpc.planning.solvers.nlp.codegen import check_library, codegen_cache_dir, discard_library, seal_library
 from riskmpc.planning.solvers.nlp.layout import CONS, FAR, Layout
 from riskmpc.planning.solvers.nlp.stage import safety_rows, step_functions
 from riskmpc.types import FloatArray
 
 __all__ = ["STATUS", "AcadosOcp", "OcpExpressions", "check_options", "ocp_expressions", "stage_buffers",
            "stage_parameters"]
+
+_log = logging.getLogger(__name__)  # a damaged cached solver deleted and rebuilt: WARNING
 
 _BIG = 1.0e3  # bound standing for infinity (HPIPM treats finite bounds as constraints: keep them moderate)
 _H_BIG = 1.0e3  # upper bound of the safety rows (set_params moves unused slots 100 m from the robot)
@@ -200,15 +203,24 @@ class AcadosOcp:
         ocp.code_export_directory = str(cache / "c_generated_code")
         json_file = str(cache / "ocp.json")
         template = load_template()
-        cache.mkdir(parents=True, exist_ok=True)
         lib = cache / "c_generated_code" / f"libacados_ocp_solver_{name}.so"
         t0 = time.perf_counter()
         if shutil.which("make") is None:
             raise AcadosUnavailable("acados builds its solvers with `make`, which is not on PATH")
+        try:
+            cache.mkdir(parents=True, exist_ok=True)
+            lock_fd = os.open(cache / ".lock", os.O_CREAT | os.O_RDWR, 0o644)
+        except OSError as exc:
+            if not (cache / ".lock").is_file():
+                raise AcadosUnavailable(f"the acados solver cache {cache} cannot be written ({exc})") from None
+            lock_fd = os.open(cache / ".lock", os.O_RDONLY)  # a read-only cache: usable if the solver is built
         out = io.StringIO()
-        with open(cache / ".lock", "w") as lock, contextlib.redirect_stdout(out):
+        with os.fdopen(lock_fd) as lock, contextlib.redirect_stdout(out):
             fcntl.flock(lock, fcntl.LOCK_EX)
             fresh = not lib.is_file()
+            bad = None if fresh else check_library(lib)
+            if bad is not None and discard_library(lib, bad):  # truncated, corrupted or unsealed: rebuilt
+                fresh = True
             for attempt in range(2):  # a library left broken by a killed build is rebuilt once
                 cwd = os.getcwd()
                 try:
@@ -223,10 +235,16 @@ class AcadosOcp:
                         ) from exc
                     if attempt == 1 or fresh:
                         raise AcadosUnavailable(f"acados could not load {lib}: {exc}") from exc
-                    lib.unlink()
+                    if not discard_library(lib, f"acados cannot load it ({type(exc).__name__}: {exc})"):
+                        raise AcadosUnavailable(f"acados could not load {lib} and cannot rebuild it: {exc}") from exc
                     fresh = True
                 finally:
                     os.chdir(cwd)
+            if fresh:
+                try:
+                    seal_library(lib)
+                except OSError as exc:  # the solver runs; the next process rebuilds it
+                    _log.warning("acados solver %s built but not sealed (%s): it will be rebuilt", lib, exc)
         self.build_ms = (time.perf_counter() - t0) * 1e3
         self.compiled_now = fresh
         s = self.solver

@@ -60,6 +60,7 @@ class AcadosSolver:
         self.last_stats: dict[str, Any] = {}
         # the kernels of a solve and the stage rows, through the calls a solve makes
         data, guess, p, lay = self.params.warm_up()
+        self._first_layout = lay  # the layout of every problem within the capacities
         stage_parameters(p, lay, data.x0, self.window.patches(data, guess.states[:, :2]))
         template = load_template()  # fail now, with the installation hint, not at the first solve
         check_options(template, self.options.acados_options)
@@ -74,7 +75,15 @@ class AcadosSolver:
         """Nothing to restart: the solver is deterministic (acados keeps its multipliers per layout)."""
 
     def wait_until_compiled(self, timeout: float | None = None, fastest: bool = True) -> bool:
-        """acados solvers are compiled when first needed (synchronously): always True once one ran."""
+        """acados solvers are compiled when first needed (synchronously); called before any solve, this builds
+        (or loads from the cache) the OCP of the solver's capacities now, so that no later solve of a problem
+        within them builds one. Returns whether a compiled OCP is loaded (False if building failed: the error
+        is raised again by the first solve). ``timeout`` and ``fastest`` have no effect (the build blocks)."""
+        if self._ocp is None:
+            try:
+                self._get_ocp(self._first_layout)
+            except AcadosUnavailable:
+                return False
         return self._ocp is not None
 
     @property
