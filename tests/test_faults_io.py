@@ -440,7 +440,7 @@ def test_a_damaged_acados_solver_is_rebuilt_with_a_warning(tmp_path, caplog):
     with caplog.at_level(logging.WARNING, logger="riskmpc"):
         again = AcadosSolver(cfg)
         out = again.solve(data, cold_guess(data, cfg))
-    assert check_library(lib) is None and again._ocp is not None and again._ocp.compiled_now
+    assert check_library(lib) is None and out.extra["build_ms"] > 0  # rebuilt by this solve
     np.testing.assert_array_equal(out.controls, ref.controls)
     (warning,) = _warnings(caplog)
     assert warning.startswith(f"compiled library {lib} deleted, it will be rebuilt") and "truncated" in warning
