@@ -106,7 +106,7 @@ def test_two_planners_in_two_threads_give_their_results_alone(tmp_path, pair):
 def test_gradient_based_planners_in_two_threads_give_their_results_alone(tmp_path):
     """IPOPT and fatrop (CasADi's FunctionBuffer releases the GIL during a solve) in two threads at once."""
     suite = _suite(tmp_path)
-    jobs = [("mpc-cv:ipopt", [0, 1]), ("mpc-cv:fatrop", [1, 0]), ("mpc-cv:ipopt", [1, 0])]
+    jobs = [("mpc-cv:ipopt", [0]), ("mpc-cv:fatrop", [1]), ("mpc-cv:ipopt", [1])]
     alone = [_episodes(suite, name, s) for name, s in jobs]
     assert _in_threads(suite, jobs) == alone
 

@@ -112,6 +112,7 @@ def test_a_read_only_cache_folder_gives_a_warning(tmp_path, caplog):
     assert warning.startswith("lib.so not compiled, the solver stays interpreted: compilation failed:")
 
 
+@pytest.mark.slow
 def test_two_processes_compiling_one_library_take_turns(tmp_path):
     """Two processes start the same compilation at once: one runs the (slow) compiler, the other waits for the
     lock, finds the sealed library and compiles nothing; both end without error, with the library in place."""
@@ -166,6 +167,27 @@ def _solve(solver: FatropSolver, cfg) -> np.ndarray:
 def reference_controls() -> np.ndarray:
     cfg = _small_cfg(None)
     return _solve(FatropSolver(cfg, obstacle_capacity=1, static_capacity=1), cfg)
+
+
+def test_wait_until_compiled_builds_everything_a_step_would(reference_controls):
+    """Right after construction (codegen off): the NLP of the capacities and a solver per iteration limit the
+    time budget may pick are built; later solves and limit changes build nothing, with the same results."""
+    from riskmpc.planning.solvers.nlp.budget import iteration_levels
+
+    cfg = _small_cfg(None)
+    s = FatropSolver(cfg, obstacle_capacity=1, static_capacity=1)
+    assert s.wait_until_compiled() is False and s.builds == 1 and s.variant == "vm"
+    nlp = s.nlps.current
+    assert nlp is not None
+    levels = iteration_levels(cfg.solver.max_iter)
+    bound = set(nlp._bound)
+    assert {k[1] for k in bound} == set(levels) and nlp.max_iter == cfg.solver.max_iter
+    np.testing.assert_array_equal(_solve(s, cfg), reference_controls)
+    for level in levels:
+        nlp.set_max_iter(level)
+    nlp.set_max_iter(cfg.solver.max_iter)
+    assert set(nlp._bound) == bound and s.builds == 1
+    np.testing.assert_array_equal(_solve(s, cfg), reference_controls)
 
 
 def test_no_compiler_keeps_the_interpreted_solver_with_one_warning(tmp_path, caplog, monkeypatch,

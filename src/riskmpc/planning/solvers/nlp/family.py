@@ -15,6 +15,7 @@ from riskmpc.config import NlpSolverOptions, PlannerConfig, solver_options
 from riskmpc.planning.costs import COST_NAMES
 from riskmpc.planning.costs.oracle import ExactSymbolicCosts
 from riskmpc.planning.problem import ProblemData
+from riskmpc.planning.solvers.nlp.budget import iteration_levels
 from riskmpc.planning.solvers.nlp.codegen import codegen_cache_dir
 from riskmpc.planning.solvers.nlp.layout import Layout
 from riskmpc.planning.solvers.nlp.parameters import NlpParameters
@@ -73,14 +74,23 @@ class NlpFamily:
         """Compile the current NLP now (if codegen is on) and block until a library is loaded (with
         ``fastest``, the inline one). Before any solve the current NLP is the one of ``layout``, built now
         (from the cache's library if it holds one), so that a first solve of that layout neither builds nor
-        compiles. Returns whether the solver now runs compiled code (False with codegen off, or when compiling
-        is impossible: ``codegen_error`` says why, logged at WARNING). For start-up and benchmarks; a robot
-        that does not call it gets its compiled code in the background."""
+        compiles; then the solvers of every iteration limit the time budget may pick (``iteration_levels``)
+        are built, so that no later solve of the NLP builds one (with codegen off too). Returns whether the
+        solver now runs compiled code (False with codegen off, or when compiling is impossible:
+        ``codegen_error`` says why, logged at WARNING). For start-up and benchmarks; a robot that does not
+        call it gets its compiled code in the background."""
         if self.current is None and layout is not None:
             self.get(layout)
         nlp = self.current
-        if nlp is None or not self.options.codegen:
+        if nlp is None:
             return False
+        if self.options.codegen:
+            self._compile_now(nlp, timeout, fastest)
+        # the solvers of the time budget's iteration limits, on the library now loaded
+        nlp.bind_levels(iteration_levels(self.options.max_iter))
+        return nlp.compiled
+
+    def _compile_now(self, nlp: StageNlp, timeout: float | None, fastest: bool) -> None:
         deadline = None if timeout is None else time.monotonic() + timeout
         cache = codegen_cache_dir(self.cfg)
         while True:
@@ -95,7 +105,6 @@ class NlpFamily:
                 break
             if deadline is not None and time.monotonic() >= deadline:
                 break
-        return nlp.compiled
 
     @property
     def variant(self) -> str:

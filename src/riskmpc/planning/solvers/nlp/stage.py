@@ -319,6 +319,15 @@ class StageNlp:
             self.solver, self.args, self.res, self._buf, self._trigger, self.opts = bound
             self.max_iter = int(max_iter)
 
+    def bind_levels(self, levels: list[int]) -> None:
+        """Build now the solvers of the current library (or the virtual machine) at every iteration limit of
+        ``levels`` (``set_max_iter`` keeps them), then return to the current limit: a time budget that
+        lowers the limit later switches solvers without building one inside a step."""
+        current = self.max_iter
+        for level in levels:
+            self.set_max_iter(level)
+        self.set_max_iter(current)
+
     def _bound_key(self, max_iter: int) -> tuple[str | None, int]:
         return (None if self.library is None else str(self.library), int(max_iter))
 
