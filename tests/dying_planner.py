@@ -1,6 +1,6 @@
 """User planners (``riskmpc bench --planners tests.dying_planner:Dies``) whose worker process dies in the middle
 of an episode, as a process killed by the system (out of memory) or crashing in C code does: ``os._exit``, no
-exception, no clean-up. ``Dies`` dies in every episode; ``DiesOnce`` only in the first episode after
+exception, no clean-up. ``Dies`` dies in every episode (a line per death in $RISKMPC_TEST_DEATHS, if set); ``DiesOnce`` only in the first episode after
 $RISKMPC_TEST_DIE_ONCE (a path) names a file that does not exist yet (it creates it, then dies)."""
 
 from __future__ import annotations
@@ -14,6 +14,10 @@ from riskmpc.types import Observation, PlanResult
 
 class Dies(DWAPlanner):
     def plan(self, obs: Observation) -> PlanResult:
+        deaths = os.environ.get("RISKMPC_TEST_DEATHS")
+        if deaths:  # one line per death
+            with open(deaths, "a") as fh:
+                fh.write(f"{os.getpid()}\n")
         os._exit(70)
 
 

@@ -189,7 +189,9 @@ def test_a_dying_worker_is_retried_and_reported(tmp_path, monkeypatch, caplog):
 def test_a_dying_ray_worker_is_retried_then_reported(tmp_path):
     ray = pytest.importorskip("ray")
     suite, _ = _suite(tmp_path)
-    ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": {"PYTHONPATH": _child_env()["PYTHONPATH"]}})
+    deaths = tmp_path / "deaths"
+    env = {"PYTHONPATH": _child_env()["PYTHONPATH"], "RISKMPC_TEST_DEATHS": str(deaths)}
+    ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": env})
     try:
         run = run_benchmark(suite, ["dwa", "tests.dying_planner:Dies"], 1, out=tmp_path / "ray", backend="ray",
                             progress=False)
@@ -197,7 +199,8 @@ def test_a_dying_ray_worker_is_retried_then_reported(tmp_path):
         ray.shutdown()
     assert [(r.planner, r.seed) for r in run.completed] == [("dwa", 0)]
     (failure,) = run.failures
-    assert failure.planner == "tests.dying_planner:Dies" and "died" in failure.error
+    assert failure.planner == "tests.dying_planner:Dies" and "WorkerCrashedError" in failure.error
+    assert len(deaths.read_text().splitlines()) == 3  # run, then retried twice (runner._RAY_RETRIES)
 
 
 # --------------------------------------------------------------------------- SIGKILL at random points

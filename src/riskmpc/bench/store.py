@@ -19,7 +19,6 @@ raises a StoreError naming the path. ``docs/faults.md`` lists these faults.
 
 from __future__ import annotations
 
-import fcntl
 import json
 import logging
 import math
@@ -75,6 +74,17 @@ def output_lock(folder: str | Path) -> Iterator[Path]:
         fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o644)
     except OSError as exc:
         raise StoreError(f"cannot write to the output folder {out}: {_why(exc)}") from None
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock
+        os.close(fd)
+        _log.warning("no file locks on this platform: nothing stops a second bench on %s", out)
+        held.add(key)
+        try:
+            yield out
+        finally:
+            held.discard(key)
+        return
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

@@ -12,7 +12,6 @@ with a WARNING naming the cause. ``docs/faults.md`` lists these faults and what 
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import logging
 import os
@@ -152,6 +151,8 @@ class BackgroundCompile:
 
     def _lock(self, path: Path) -> int:
         """Open and lock ``path`` (waiting up to ``STALE_S`` for another holder); returns the descriptor."""
+        import fcntl  # POSIX, as the compiling shell: imported here so that the planner imports everywhere
+
         fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
