@@ -1,7 +1,8 @@
 """User planners (``riskmpc bench --planners tests.dying_planner:Dies``) whose worker process dies in the middle
 of an episode, as a process killed by the system (out of memory) or crashing in C code does: ``os._exit``, no
-exception, no clean-up. ``Dies`` dies in every episode (a line per death in $RISKMPC_TEST_DEATHS, if set); ``DiesOnce`` only in the first episode after
-$RISKMPC_TEST_DIE_ONCE (a path) names a file that does not exist yet (it creates it, then dies)."""
+exception, no clean-up. ``Dies`` dies in every episode (a line per death in $RISKMPC_TEST_DEATHS, if set);
+``DiesOnce`` only in the first episode after $RISKMPC_TEST_DIE_ONCE (a path) names a file that does not exist
+yet (it creates it, then dies)."""
 
 from __future__ import annotations
 

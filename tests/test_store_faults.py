@@ -231,6 +231,7 @@ def test_sigkill_at_random_points_loses_only_episodes_in_flight(tmp_path):
     rng = np.random.default_rng(7)
     kills = 0
     known: set[tuple[str, int]] = set()  # in the store after the previous round
+    history: list[str] = []  # shown with pytest -s
     for round_ in range(12):
         workers = 1 + round_ % 2
         cmd = [sys.executable, "-c", BENCH, "--log-level", "debug", "bench", "--suite", str(suite_path),
@@ -271,6 +272,8 @@ def test_sigkill_at_random_points_loses_only_episodes_in_flight(tmp_path):
         assert logged <= set(keys), "an episode reported stored is missing"
         # committed but not yet reported when the kill came: at most the one episode being stored
         assert len(set(keys) - known - logged) <= 1
+        history.append(f"round {round_} (workers {workers}): {'SIGKILL' if killed else 'ran to the end'}, "
+                       f"{len(set(keys) - known)} episodes stored, {len(set(keys))} in all")
         known = set(keys)
         if killed and proc.returncode == -signal.SIGKILL:
             kills += 1
@@ -278,6 +281,7 @@ def test_sigkill_at_random_points_loses_only_episodes_in_flight(tmp_path):
             assert proc.returncode in (0, 1), "\n".join(lines[-20:])
         if set(keys) == set(expected) and not killed:
             break
+    print("\n".join(history))
     assert kills >= 4
     with ResultStore(out / "results.sqlite") as store:
         records = store.records("tiny")
