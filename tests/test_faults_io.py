@@ -288,10 +288,8 @@ def test_codegen_module_keeps_no_mutable_state():
 
 
 # --------------------------------------------------------------------------- checkpoints and weights files
-torch = pytest.importorskip("torch")
-
-
 def _model():
+    torch = pytest.importorskip("torch")
     from riskmpc.prediction.neural.models import TrajectoryModel
 
     torch.manual_seed(0)
@@ -299,6 +297,7 @@ def _model():
 
 
 def test_checkpoint_faults_name_the_file_and_the_fault(tmp_path):
+    torch = pytest.importorskip("torch")
     from riskmpc.prediction.neural.checkpoint import load_checkpoint, save_checkpoint
 
     path = save_checkpoint(tmp_path / "m.pt", _model(), {"dt": 0.4})
@@ -335,9 +334,12 @@ def test_checkpoint_faults_name_the_file_and_the_fault(tmp_path):
 
 
 def _weights(tmp_path: Path) -> Path:
-    from riskmpc.prediction.neural.predictor import NeuralPredictor
+    """A copy of the shipped planner weights (no torch needed)."""
+    from riskmpc.prediction.neural.predictor import shipped_model_path
 
-    return NeuralPredictor(_model().eval(), {"dt": 0.4}).save_weights(tmp_path / "w.npz")
+    out = tmp_path / "w.npz"
+    out.write_bytes(shipped_model_path("planner", "npz").read_bytes())
+    return out
 
 
 def _rewrite(src: Path, dst: Path, header=None, drop: str | None = None, replace: dict | None = None) -> Path:
@@ -358,7 +360,7 @@ def test_weights_file_faults_name_the_file_and_the_fault(tmp_path):
 
     good = _weights(tmp_path)
     _, meta = NumpyEnsemble.load(good)
-    assert meta["dt"] == 0.4
+    assert meta["dt"] > 0
     raw = good.read_bytes()
     (tmp_path / "truncated.npz").write_bytes(raw[: len(raw) // 2])
     (tmp_path / "foreign.npz").write_bytes(b"GIF89a not weights")
@@ -466,3 +468,24 @@ def test_a_damaged_acados_solver_is_rebuilt_with_a_warning(tmp_path, caplog):
     np.testing.assert_array_equal(out.controls, ref.controls)
     (warning,) = _warnings(caplog)
     assert warning.startswith(f"compiled library {lib} deleted, it will be rebuilt") and "truncated" in warning
+
+
+@pytest.mark.parametrize("arch", ["gru", "lstm", "mlp"])
+def test_every_architecture_passes_the_weights_check(tmp_path, arch):
+    """The shapes the check requires are those ``save`` writes, for every architecture, depth, neighbour
+    pooling and ensemble size; the loaded weights predict as the model."""
+    torch = pytest.importorskip("torch")
+    from riskmpc.prediction.neural.inference import NumpyEnsemble
+    from riskmpc.prediction.neural.models import EnsembleModel, TrajectoryModel
+
+    torch.manual_seed(2)
+    for layers, neighbours, members in ((1, 0, 1), (2, 3, 2)):
+        nets = [TrajectoryModel(arch, 5, 4, hidden=6, layers=layers, neighbours=neighbours) for _ in range(members)]
+        model = nets[0] if members == 1 else EnsembleModel(nets)
+        fast = NumpyEnsemble(model.eval())
+        loaded, _ = NumpyEnsemble.load(fast.save(tmp_path / f"{layers}.npz", {"dt": 0.4}))
+        k = neighbours
+        args = (np.random.default_rng(0).normal(size=(2, 5, 2)), np.zeros((2, k, 2, 2)) if k else None,
+                np.ones((2, k), dtype=bool) if k else None)
+        for a, b in zip(fast.predict(*args), loaded.predict(*args), strict=True):
+            np.testing.assert_array_equal(a, b)
