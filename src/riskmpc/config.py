@@ -24,6 +24,7 @@ __all__ = [
     "IpoptOptions",
     "NlpSolverOptions",
     "NonNegFloat",
+    "OnlineCalibrationConfig",
     "PlannerConfig",
     "PositiveFloat",
     "PredictorConfig",
@@ -249,6 +250,18 @@ SolverConfig = Annotated[
 ]
 
 
+class OnlineCalibrationConfig(FrozenModel):
+    """Online conformal calibration of the predicted covariances (``riskmpc.prediction.online``)."""
+
+    enabled: bool = True
+    level: Annotated[float, Field(gt=0, lt=1)] | None = None  # calibrated ellipse; None: 1 - risk.chance_epsilon
+    gamma: NonNegFloat = 0.005  # ACI step per score (log units)
+    window: Annotated[int, Field(ge=1)] = 200  # scores per group and step in the sliding-window quantile
+    min_scores: Annotated[int, Field(ge=1)] = 10  # before: the predictor's own covariance
+    track_weight: Annotated[float, Field(ge=0, le=1)] = 0.0  # per-track factor's weight per score (0: off)
+    young_points: Annotated[int, Field(ge=1)] = 8  # tracks with fewer observations form their own group
+
+
 class PredictorConfig(FrozenModel):
     type: Literal["cv", "none", "neural"] = "cv"
     model: str | None = None  # path to a checkpoint for "neural"; None = the shipped model
@@ -258,6 +271,7 @@ class PredictorConfig(FrozenModel):
     position_noise: PositiveFloat = 0.05  # std of observed positions (m)
     initial_speed_std: PositiveFloat = 1.0  # prior std of velocity for a one-point track (m/s)
     max_history: Annotated[int, Field(ge=1)] = 20
+    online_calibration: OnlineCalibrationConfig = OnlineCalibrationConfig()
 
 
 class PlannerConfig(FrozenModel):

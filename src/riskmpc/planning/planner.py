@@ -31,7 +31,8 @@ from riskmpc.planning.problem import ProblemData
 from riskmpc.planning.report import CostReport, CostTerms, Diagnostics
 from riskmpc.planning.solvers import Guess, SolveOutput, Solver, cold_guess, make_solver, shifted_guess
 from riskmpc.prediction.base import Predictor
-from riskmpc.prediction.registry import make_predictor
+from riskmpc.prediction.online import OnlineCalibratedPredictor
+from riskmpc.prediction.registry import make_predictor, online_calibrated
 from riskmpc.types import Control, Observation, PlanResult, PlanStatus
 
 _log = logging.getLogger(__name__)  # "riskmpc.planning.planner": fallbacks at WARNING, time limits at INFO
@@ -50,7 +51,8 @@ class Planner:
         if not isinstance(cfg, PlannerConfig):
             raise ValueError(f"Planner needs a PlannerConfig (e.g. load_config(...).planner), got {type(cfg).__name__}")
         self.cfg = cfg
-        self.predictor = predictor if predictor is not None else make_predictor(cfg)
+        # calibrated online (riskmpc.prediction.online) unless predictor.online_calibration.enabled is false
+        self.predictor = online_calibrated(predictor, cfg) if predictor is not None else make_predictor(cfg)
         self.solver = solver if solver is not None else make_solver(cfg)
         self.grid = OccupancyGridMap(cfg.grid)
         compile_kernels()
@@ -66,8 +68,11 @@ class Planner:
 
     def reset(self) -> None:
         """Forget the warm start, the previous control, the occupancy grid and the last problem, and put the
-        solver back as built (its random generator reseeded): a new episode, planned as by a new planner."""
+        solver back as built (its random generator reseeded) and the predictor's online calibration: a new episode,
+        planned as by a new planner."""
         self.solver.restart()
+        if isinstance(self.predictor, OnlineCalibratedPredictor):
+            self.predictor.reset()
         self._prev: SolveOutput | None = None
         self.last_problem = None
         self._u_prev = np.zeros(2)

@@ -1,18 +1,38 @@
-"""The predictors by name (``predictor.type``): ``make_predictor(cfg)`` builds the one ``cfg`` names."""
+"""The predictors by name (``predictor.type``): ``make_predictor(cfg)`` builds the one ``cfg`` names, calibrated
+online (``riskmpc.prediction.online``) unless ``predictor.online_calibration.enabled`` is false."""
 
 from __future__ import annotations
 
 from riskmpc.config import PlannerConfig
 from riskmpc.prediction.base import Predictor
 from riskmpc.prediction.cv import ConstantVelocityPredictor, StaticPredictor
+from riskmpc.prediction.online import OnlineCalibratedPredictor, OnlineCalibration
 
-__all__ = ["PREDICTORS", "make_predictor"]
+__all__ = ["PREDICTORS", "make_predictor", "online_calibrated"]
 
 PREDICTORS = ("cv", "none", "neural")
 
 
 def make_predictor(cfg: PlannerConfig) -> Predictor:
-    """The predictor named by ``cfg.predictor.type`` (the neural one imports torch: only when named)."""
+    """The predictor named by ``cfg.predictor.type`` (the neural one imports torch: only when named), wrapped in
+    the online calibration of ``cfg.predictor.online_calibration`` when it is enabled (``online_calibrated``)."""
+    return online_calibrated(_base_predictor(cfg), cfg)
+
+
+def online_calibrated(predictor: Predictor, cfg: PlannerConfig) -> Predictor:
+    """``predictor`` calibrated online as ``cfg.predictor.online_calibration`` says (at the level 1 -
+    ``risk.chance_epsilon`` of the chance constraint (30) unless it names one); unchanged when that is disabled,
+    when ``predictor`` is calibrated online already, or for the static predictor ("none": no prediction)."""
+    oc = cfg.predictor.online_calibration
+    if not oc.enabled or isinstance(predictor, OnlineCalibratedPredictor | StaticPredictor):
+        return predictor
+    level = oc.level if oc.level is not None else 1.0 - cfg.risk.chance_epsilon
+    layer = OnlineCalibration(level=level, gamma=oc.gamma, window=oc.window, min_scores=oc.min_scores,
+                              track_weight=oc.track_weight, young_points=oc.young_points)
+    return OnlineCalibratedPredictor(predictor, layer)
+
+
+def _base_predictor(cfg: PlannerConfig) -> Predictor:
     pc = cfg.predictor
     if pc.type == "cv":
         return ConstantVelocityPredictor(pc.accel_noise, pc.position_noise, pc.initial_speed_std, pc.max_history)
