@@ -142,8 +142,12 @@ class OnlineCalibration:
         self._s_used = np.ones((slots, capacity, n))
         self._r_used = np.ones((slots, capacity))
         self._group = np.zeros((slots, capacity), dtype=np.int64)
-        self._made = np.zeros((slots, capacity))
+        self._target = np.zeros((slots, capacity, n))  # the time each buffered prediction is for (s)
         self._pending = np.zeros((slots, capacity, n), dtype=bool)
+        self._obs_last = np.full(capacity, -math.inf)  # this call's observation of each column: last stamp,
+        self._obs_prev = np.zeros(capacity)  # second-to-last stamp
+        self._obs_p1 = np.zeros((capacity, 2))  # and the positions at both
+        self._obs_p0 = np.zeros((capacity, 2))
         self._log_r = np.zeros(capacity)
         self._last_seen = np.full(capacity, -math.inf)  # the last stamp seen of a column's track
         self.theta = np.zeros((g, n))
@@ -152,6 +156,7 @@ class OnlineCalibration:
         self._ptr = np.zeros((g, n), dtype=np.int64)
         self.scored = np.zeros((g, n), dtype=np.int64)
         self.misses = np.zeros((g, n), dtype=np.int64)
+        self._fresh = np.zeros((g, n), dtype=np.int64)  # scores since the window's quantile was last taken
 
     def _grow(self, capacity: int) -> None:
         """Room for ``capacity`` track columns (existing columns kept)."""
@@ -162,8 +167,12 @@ class OnlineCalibration:
         self._s_used = np.pad(self._s_used, pad + [(0, 0)], constant_values=1.0)
         self._r_used = np.pad(self._r_used, pad, constant_values=1.0)
         self._group = np.pad(self._group, pad)
-        self._made = np.pad(self._made, pad)
+        self._target = np.pad(self._target, pad + [(0, 0)])
         self._pending = np.pad(self._pending, pad + [(0, 0)])
+        self._obs_last = np.pad(self._obs_last, (0, extra), constant_values=-math.inf)
+        self._obs_prev = np.pad(self._obs_prev, (0, extra))
+        self._obs_p1 = np.pad(self._obs_p1, [(0, extra), (0, 0)])
+        self._obs_p0 = np.pad(self._obs_p0, [(0, extra), (0, 0)])
         self._log_r = np.pad(self._log_r, (0, extra))
         self._last_seen = np.pad(self._last_seen, (0, extra), constant_values=-math.inf)
         self._free.extend(range(capacity - 1, self._cap - 1, -1))
@@ -197,6 +206,7 @@ class OnlineCalibration:
         dt = float(prediction.dt)
         if j == 0 and self._horizon == 0:
             return prediction
+        lengths = [tr.times.shape[0] for tr in tracks]
         last = np.array([tr.times[-1] for tr in tracks], dtype=float)
         t_now = float(now) if now is not None else (float(last.max()) if j else self._last_now)
         tol = 1e-3 * dt
@@ -209,14 +219,13 @@ class OnlineCalibration:
             self._alloc(n, max(16, 2 * j))
             self._free = list(range(self._cap - 1, -1, -1))
         self._last_now = t_now
-        cols = self._columns(tracks)
-        if j:
-            self._score(tracks, cols, last)
+        cols = self._columns(tracks, lengths)
         if j == 0:
             return prediction
-        return self._issue(tracks, prediction, cols, last if now is None else np.full(j, t_now))
+        self._score(tracks, lengths, cols, last)
+        return self._issue(lengths, prediction, cols, last if now is None else np.full(j, t_now))
 
-    def _columns(self, tracks: Sequence[Track]) -> np.ndarray:
+    def _columns(self, tracks: Sequence[Track], lengths: list[int]) -> np.ndarray:
         """The buffer column of each track (new ids get a free column); columns of ids absent from this call, or
         of a track whose history restarted, are cleared."""
         ids = [tr.id for tr in tracks]
@@ -226,11 +235,12 @@ class OnlineCalibration:
         for gone in [i for i in self._cols if i not in current]:
             freed = self._cols.pop(gone)
             self._pending[:, freed] = False
+            self._obs_last[freed] = -math.inf
             self._free.append(freed)
         if len(ids) > self._cap:
             self._grow(max(2 * self._cap, len(ids)))
         cols = np.empty(len(ids), dtype=np.int64)
-        for k, tr in enumerate(tracks):
+        for k, (tr, size) in enumerate(zip(tracks, lengths, strict=True)):
             known = self._cols.get(tr.id)
             first = float(tr.times[0])
             if known is None:
@@ -242,47 +252,41 @@ class OnlineCalibration:
                 self._log_r[c] = 0.0
             else:
                 c = known
-                if len(tr) > 1 and first > self._last_seen[c] + 1e-9 * max(1.0, abs(first)):
+                if size > 1 and first > self._last_seen[c] + 1e-9 * max(1.0, abs(first)):
                     self._pending[:, c] = False  # a new history under an old id: nothing of it to score
                     self._log_r[c] = 0.0
             self._last_seen[c] = float(tr.times[-1])
             cols[k] = c
         return cols
 
-    def _score(self, tracks: Sequence[Track], cols: np.ndarray, last: FloatArray) -> None:
+    def _score(self, tracks: Sequence[Track], lengths: list[int], cols: np.ndarray, last: FloatArray) -> None:
         """Score every buffered prediction of these tracks whose target time is observed now, and update."""
-        pend = self._pending[:, cols]  # (L, J, N)
-        if not pend.any():
-            return
-        n, dt = self._horizon, self._dt
-        tol = 1e-3 * dt
-        target = self._made[:, cols][:, :, None] + dt * np.arange(1, n + 1)  # (L, J, N)
-        due = pend & (target <= last[None, :, None] + tol)
-        s, r, k = np.nonzero(due)
+        tol = 1e-3 * self._dt
+        self._obs_last[cols] = last
+        due = self._pending & (self._target <= (self._obs_last + tol)[None, :, None])
+        s, c, k = np.nonzero(due)
         if s.size == 0:
             return
-        c = cols[r]
         self._pending[s, c, k] = False
-        t_due = target[s, r, k]
-        prev = np.array([tr.times[-2] if len(tr) > 1 else tr.times[-1] for tr in tracks], dtype=float)
-        keep = t_due >= prev[r] - tol
+        before = [-2 if m > 1 else -1 for m in lengths]  # a one-point track: its only stamp twice
+        self._obs_prev[cols] = [tr.times[i] for tr, i in zip(tracks, before, strict=True)]
+        self._obs_p1[cols] = [tr.positions[-1] for tr in tracks]
+        self._obs_p0[cols] = [tr.positions[i] for tr, i in zip(tracks, before, strict=True)]
+        t_due = self._target[s, c, k]
+        prev = self._obs_prev[c]
+        keep = t_due >= prev - tol
         if not keep.all():
-            s, r, k, c, t_due = s[keep], r[keep], k[keep], c[keep], t_due[keep]
+            s, c, k, t_due, prev = s[keep], c[keep], k[keep], t_due[keep], prev[keep]
             if s.size == 0:
                 return
-        p1 = np.array([tr.positions[-1] for tr in tracks], dtype=float)
-        p0 = np.array([tr.positions[-2] if len(tr) > 1 else tr.positions[-1] for tr in tracks], dtype=float)
-        span = last - prev
-        w = np.where(span[r] > 0, np.clip((t_due - prev[r]) / np.where(span[r] > 0, span[r], 1.0), 0.0, 1.0), 1.0)
-        truth = p0[r] + w[:, None] * (p1[r] - p0[r])
-        e = truth - self._mean[s, c, k]
+        span = self._obs_last[c] - prev
+        w = np.minimum(np.maximum((t_due - prev) / np.where(span > 0, span, 1.0), 0.0), 1.0)
+        p0 = self._obs_p0[c]
+        e = p0 + w[:, None] * (self._obs_p1[c] - p0) - self._mean[s, c, k]
         ic = self._icov[s, c, k]
-        d2 = ic[:, 0] * e[:, 0] ** 2 + 2.0 * ic[:, 1] * e[:, 0] * e[:, 1] + ic[:, 2] * e[:, 1] ** 2
-        d2 = np.maximum(d2, 0.0)
-        s_used = self._s_used[s, c, k]
-        r_used = self._r_used[s, c]
-        g = self._group[s, c]
-        self._update(g, k, d2, s_used, r_used, c)
+        ex, ey = e[:, 0], e[:, 1]
+        d2 = np.maximum(ic[:, 0] * ex * ex + 2.0 * ic[:, 1] * ex * ey + ic[:, 2] * ey * ey, 0.0)
+        self._update(self._group[s, c], k, d2, self._s_used[s, c, k], self._r_used[s, c], c)
 
     def _update(self, g: np.ndarray, k: np.ndarray, d2: FloatArray, s_used: FloatArray, r_used: FloatArray,
                 c: np.ndarray) -> None:
@@ -305,8 +309,15 @@ class OnlineCalibration:
         ptr = self._ptr.reshape(size)
         ring[fs, (ptr[fs] + rank) % w] = (d2 / r_used)[order]
         ptr += count
-        touched = np.flatnonzero(count)
-        have = np.minimum(self.scored.reshape(size)[touched], w)
+        fresh = self._fresh.reshape(size)
+        fresh += count
+        have_all = self.scored.reshape(size)
+        # the window's quantile is taken again after window / 4 new scores (every score while it fills)
+        touched = np.flatnonzero((fresh >= max(1, w // 4)) | ((count > 0) & (have_all <= w)))
+        if touched.size == 0:
+            return self._track_update(d2, s_used, r_used, c)
+        fresh[touched] = 0
+        have = np.minimum(have_all[touched], w)
         ready = have >= self.min_scores
         base = self.base.reshape(size)
         for m in np.unique(have[ready]):
@@ -314,6 +325,10 @@ class OnlineCalibration:
             kth = min(math.ceil((m + 1) * self.level), m) - 1
             vals = np.partition(ring[rows, :m], kth, axis=1)[:, kth]
             base[rows] = np.maximum(vals / self.q, 1e-6)
+        self._track_update(d2, s_used, r_used, c)
+
+    def _track_update(self, d2: FloatArray, s_used: FloatArray, r_used: FloatArray, c: np.ndarray) -> None:
+        """The per-track factors' exponential averages (when ``track_weight`` > 0)."""
         if self.track_weight:
             g_used = s_used / r_used
             v = np.log(np.maximum(d2 / (g_used * _Q50), 1e-12))
@@ -322,18 +337,22 @@ class OnlineCalibration:
             b = self.track_weight
             self._log_r[uc] = (1.0 - b) * self._log_r[uc] + b * mean_v
 
-    def _issue(self, tracks: Sequence[Track], prediction: Prediction, cols: np.ndarray, made: FloatArray
+    def _issue(self, lengths: list[int], prediction: Prediction, cols: np.ndarray, made: FloatArray
                ) -> Prediction:
-        young = [len(tr) < self.young_points for tr in tracks]
-        groups = np.empty(len(tracks), dtype=np.int64)
+        young = [m < self.young_points for m in lengths]
+        groups = np.empty(len(lengths), dtype=np.int64)
         for i, key in enumerate(zip(prediction.sources, young, strict=True)):
             g = self._groups.get(key)
             if g is None:
                 g = len(self._groups) % self.max_groups  # beyond max_groups, groups share state
                 self._groups[key] = g
             groups[i] = g
-        r = np.exp(np.clip(self._log_r[cols], -self.track_clip, self.track_clip))
-        scale = (np.exp(self.theta) * self.base)[groups] * r[:, None]  # (J, N)
+        if self.track_weight:
+            r = np.exp(np.minimum(np.maximum(self._log_r[cols], -self.track_clip), self.track_clip))
+            scale = (np.exp(self.theta) * self.base)[groups] * r[:, None]  # (J, N)
+        else:
+            r = np.ones(cols.size)
+            scale = (np.exp(self.theta) * self.base)[groups]
         cov = np.asarray(prediction.cov)
         a, b, d = cov[..., 0, 0], 0.5 * (cov[..., 0, 1] + cov[..., 1, 0]), cov[..., 1, 1]
         det = a * d - b * b
@@ -348,7 +367,7 @@ class OnlineCalibration:
         self._s_used[slot, cols] = scale
         self._r_used[slot, cols] = r
         self._group[slot, cols] = groups
-        self._made[slot, cols] = made
+        self._target[slot, cols] = made[:, None] + self._dt * np.arange(1, self._horizon + 1)
         self._pending[slot, cols] = det > 0
         return Prediction(mean=prediction.mean, cov=cov * scale[:, :, None, None], ids=prediction.ids,
                           radii=prediction.radii, dt=prediction.dt, sources=prediction.sources)
