@@ -4,6 +4,7 @@ vanish and are reused, reset (also through the planner), the configuration, and 
 
 from __future__ import annotations
 
+import argparse
 import math
 
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from riskmpc.cli.predict import add_predict_eval_parser
 from riskmpc.config import PlannerConfig
 from riskmpc.data.ethucy import Recording, Segment
 from riskmpc.planning.planner import Planner
@@ -268,3 +270,10 @@ def test_predict_eval_online_keys_and_uncalibrated_numbers() -> None:
     assert 0.9 < on["model"]["coverage_95"] < off["model"]["coverage_95"]
     assert on["model"]["nll"] < off["model"]["nll"]
     assert math.isfinite(on["model"]["nll"])
+
+
+def test_predict_eval_command_switches_online_calibration_off() -> None:
+    parser = argparse.ArgumentParser(prog="riskmpc")
+    add_predict_eval_parser(parser.add_subparsers(dest="command", required=True))
+    assert parser.parse_args(["predict-eval", "--data", "x"]).online is True
+    assert parser.parse_args(["predict-eval", "--data", "x", "--no-online-calibration"]).online is False

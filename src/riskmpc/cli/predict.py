@@ -157,12 +157,13 @@ def _train_argv(args: argparse.Namespace) -> list[str]:
 # --------------------------------------------------------------------------- predict-eval
 def add_predict_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``predict-eval``: riskmpc predict-eval --data FILE... [--model PATH] [--dt 0.4]
-    [--obs 8] [--pred 12] [--json]."""
+    [--obs 8] [--pred 12] [--no-online-calibration] [--json]."""
     p = subparsers.add_parser(
         "predict-eval",
         help="evaluate a predictor against constant velocity on ETH/UCY files",
         description="ADE, FDE, Gaussian NLL and 68/95 %% ellipse coverage of a neural predictor and of the "
-        "constant-velocity baseline, with the standard windowing protocol (stride 1).",
+        "constant-velocity baseline, with the standard windowing protocol (stride 1), each recording processed in "
+        "time order through the online calibration the planner uses (riskmpc.prediction.online).",
     )
     p.add_argument("--data", nargs="+", required=True, metavar="FILE",
                    help="ETH/UCY text files ('ucy' / 'ucy:NAME' for the shipped UCY recordings)")
@@ -171,6 +172,8 @@ def add_predict_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--dt", type=_positive_float, default=0.4, metavar="S", help="time step in s (default 0.4)")
     p.add_argument("--obs", type=_positive_int, default=8, metavar="H", help="observed steps (default 8)")
     p.add_argument("--pred", type=_positive_int, default=12, metavar="N", help="predicted steps (default 12)")
+    p.add_argument("--no-online-calibration", dest="online", action="store_false",
+                   help="evaluate the raw predictors, without the planner's online covariance calibration")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=run_predict_eval)
     return p
@@ -192,11 +195,16 @@ def _table(result: dict[str, Any]) -> str:
     lines.append(f"{'cv (last vel.)':>14} {lv['ade']:8.3f} {lv['fde']:8.3f}")
     if m.get("fallback_fraction"):
         lines.append(f"model fell back to constant velocity for {100 * m['fallback_fraction']:.1f} % of samples")
-    lines.append("per step:   " + " ".join(f"{i + 1:>6d}" for i in range(result["pred"])))
-    for key in ("ade", "coverage_95"):
+    if result.get("online_calibration"):
+        level = result["online_calibration"]["level"]
+        lines.append(f"coverages with online calibration at the {100 * level:g} % level; without it: " + ", ".join(
+            f"{label} {r['uncalibrated']['coverage_68']:.3f} / {r['uncalibrated']['coverage_95']:.3f}"
+            for label, r in (("model", m), ("cv", c))))
+    lines.append(f"{'per step:':<18}" + " ".join(f"{i + 1:>6d}" for i in range(result["pred"])))
+    for key in ("ade", "coverage_68", "coverage_95"):
         for label, r in (("model", m), ("cv", c)):
             vals = " ".join(f"{v:6.3f}" for v in r["per_step"][key])
-            lines.append(f"{label + ' ' + key:<12}{vals}")
+            lines.append(f"{label + ' ' + key:<18}{vals}")
     return "\n".join(lines)
 
 
@@ -206,7 +214,7 @@ def run_predict_eval(args: argparse.Namespace) -> int:
         from riskmpc.prediction.evaluate import evaluate
 
         result = evaluate(args.model, args.data, dt=args.dt, obs=args.obs, pred=args.pred,
-                          progress=not args.json)
+                          progress=not args.json, online=args.online)
     except (ValueError, OSError) as exc:
         return _fail("predict-eval", exc)
     if args.json:

@@ -13,7 +13,16 @@ parameters) side by side:
   0.5 d^2 + 0.5 ln det Sigma + ln 2 pi with d^2 the squared Mahalanobis distance;
 * ``coverage_68`` / ``coverage_95``: fraction of true positions inside the 68 % / 95 % ellipse
   d^2 <= -2 ln(1 - p) (chi-square, 2 dof);
-* ``per_step``: the same per horizon step.
+* ``per_step``: the same per horizon step; ``coverage_68_per_step`` / ``coverage_95_per_step`` repeat its
+  coverages at the top level.
+
+By default (``online=True``) both predictors are evaluated as the planner uses them: through the online
+calibration of ``riskmpc.prediction.online`` (``OnlineCalibrationConfig``'s defaults, the 95 % level), fed every
+time step of each recording in time order with every pedestrian in view, starting afresh on each recording from
+the predictor's own covariances; a prediction is scored by the layer only once its true positions have been
+observed, so no evaluated ellipse has seen its own future. ``model.uncalibrated`` and ``cv.uncalibrated`` then
+hold the raw predictor's NLL and coverages on the same samples, and ``online_scales`` the layer's scales at the
+end of the last recording. ``online=False`` evaluates the raw predictors alone.
 
 ``cv_last_velocity`` adds the ADE/FDE of the literature's constant-velocity baseline (last observed
 displacement extrapolated), which is what the published reference numbers use.
@@ -29,10 +38,12 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from riskmpc.config import OnlineCalibrationConfig
 from riskmpc.data.ethucy import Recording, load_recordings, resample, scene_table
 from riskmpc.prediction.base import Predictor
 from riskmpc.prediction.neural.calibration import chi2_2dof_quantile, gaussian_nll_np, mahalanobis_sq
-from riskmpc.types import FloatArray, Track
+from riskmpc.prediction.online import OnlineCalibration
+from riskmpc.types import FloatArray, Prediction, Track
 
 __all__ = ["cv_baseline", "evaluate", "resolve_predictor"]
 
@@ -94,6 +105,8 @@ class _Accumulator:
     def result(self, name: str) -> dict[str, Any]:
         n = max(self.n, 1)
         ade = self.err / n
+        cov68 = [float(v) for v in self.in68 / n]
+        cov95 = [float(v) for v in self.in95 / n]
         return {
             "name": name,
             "ade": float(ade.mean()),
@@ -102,13 +115,20 @@ class _Accumulator:
             "coverage_68": float((self.in68 / n).mean()),
             "coverage_95": float((self.in95 / n).mean()),
             "fallback_fraction": float(self.fallbacks / n),
+            "coverage_68_per_step": cov68,
+            "coverage_95_per_step": cov95,
             "per_step": {
                 "ade": [float(v) for v in ade],
                 "nll": [float(v) for v in self.nll / n],
-                "coverage_68": [float(v) for v in self.in68 / n],
-                "coverage_95": [float(v) for v in self.in95 / n],
+                "coverage_68": cov68,
+                "coverage_95": cov95,
             },
         }
+
+    def coverage_result(self) -> dict[str, Any]:
+        """NLL and coverages only (the uncalibrated side of an online evaluation)."""
+        r = self.result("")
+        return {k: r[k] for k in ("nll", "coverage_68", "coverage_95", "coverage_68_per_step", "coverage_95_per_step")}
 
 
 def _recordings(files: Sequence[str | Path | Recording] | str | Path | Recording, dt: float) -> list[Recording]:
@@ -133,18 +153,27 @@ def evaluate(
     *,
     baseline: Predictor | None = None,
     progress: bool = False,
+    online: bool | OnlineCalibrationConfig = True,
 ) -> dict[str, Any]:
     """Evaluate ``predictor_or_model`` (see ``resolve_predictor``) and the CV baseline on ``files``
-    (ETH/UCY paths, the ``ucy``/``ucy:NAME`` shorthands, or ``Recording`` objects resampled to ``dt``).
+    (ETH/UCY paths, the ``ucy``/``ucy:NAME`` shorthands, or ``Recording`` objects resampled to ``dt``), through
+    the online calibration ``online`` (True: its defaults; False: none; see the module docstring).
 
     Returns ``{"samples": n, "dt", "obs", "pred", "files": [...], "model": {...}, "cv": {...},
-    "cv_last_velocity": {"ade", "fde"}}`` where model and cv hold ade, fde, nll, coverage_68,
-    coverage_95, fallback_fraction and per_step lists (see the module docstring)."""
+    "cv_last_velocity": {"ade", "fde"}, "online_calibration": {...} or None}`` where model and cv hold ade,
+    fde, nll, coverage_68, coverage_95, coverage_68_per_step, coverage_95_per_step, fallback_fraction and
+    per_step lists (and, online, ``uncalibrated`` and ``online_scales``)."""
     if not (isinstance(dt, int | float) and math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
     for label, v in (("obs", obs), ("pred", pred)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise ValueError(f"{label} must be a positive integer, got {v!r}")
+    if online is True:
+        online = OnlineCalibrationConfig()
+    elif online is False or online is None:
+        online = OnlineCalibrationConfig(enabled=False)
+    elif not isinstance(online, OnlineCalibrationConfig):
+        raise ValueError(f"online must be a bool or an OnlineCalibrationConfig, got {type(online).__name__}")
     recs = _recordings(files, float(dt))
     predictor = resolve_predictor(predictor_or_model, dt)
     base = baseline if baseline is not None else cv_baseline()
@@ -175,6 +204,9 @@ def evaluate(
         rows = np.arange(present.shape[0])[:, None]
         absent_idx = np.where(present, -1, np.broadcast_to(rows, present.shape))
         run_start.append(np.maximum.accumulate(absent_idx, axis=0) + 1 if present.size else absent_idx)
+    if online.enabled:
+        return _evaluate_online(predictor, base, tables, run_start, jobs, scored_at, recs, float(dt), obs, pred,
+                                online, progress)
     n = 0
     for (ti, k), scored in tqdm(list(zip(jobs, scored_at, strict=True)), desc="predict-eval", unit="step",
                                 disable=not progress):
@@ -207,6 +239,83 @@ def evaluate(
         "model": acc_model.result(getattr(predictor, "name", type(predictor).__name__)),
         "cv": acc_cv.result(getattr(base, "name", "cv")),
         "cv_last_velocity": {"ade": float(last.mean()), "fde": float(last[-1])},
+        "online_calibration": None,
+    }
+
+
+def _layer(cfg: OnlineCalibrationConfig) -> OnlineCalibration:
+    return OnlineCalibration(level=cfg.level if cfg.level is not None else 0.95, gamma=cfg.gamma,
+                             window=cfg.window, min_scores=cfg.min_scores, track_weight=cfg.track_weight,
+                             young_points=cfg.young_points)
+
+
+def _rows(p: Prediction, rows: np.ndarray) -> tuple[FloatArray, FloatArray, tuple[str, ...]]:
+    return np.asarray(p.mean)[rows], np.asarray(p.cov)[rows], tuple(p.sources[int(r)] for r in rows)
+
+
+def _evaluate_online(predictor: Predictor, base: Predictor, tables: list[Any], run_start: list[np.ndarray],
+                     jobs: list[tuple[int, int]], scored_at: list[np.ndarray], recs: list[Recording], dt: float,
+                     obs: int, pred: int, cfg: OnlineCalibrationConfig, progress: bool) -> dict[str, Any]:
+    """``evaluate`` through the online calibration: every time step of each recording in time order, every
+    pedestrian in view predicted and given to the layer, the windows of ``jobs`` scored."""
+    layers = (_layer(cfg), _layer(cfg))
+    accs = (_Accumulator(pred), _Accumulator(pred))
+    raws = (_Accumulator(pred), _Accumulator(pred))
+    last_err = np.zeros(pred)
+    steps = np.arange(1, pred + 1)[None, :, None]
+    scored_by = {job: sc for job, sc in zip(jobs, scored_at, strict=True)}
+    work = [(ti, int(k)) for ti, tab in enumerate(tables) for k in np.flatnonzero(tab.present.any(axis=1))]
+    n = 0
+    current = -1
+    for ti, k in tqdm(work, desc="predict-eval", unit="step", disable=not progress):
+        if ti != current:  # a new scene: the calibration starts afresh from the predictors' own covariances
+            current = ti
+            for layer in layers:
+                layer.reset()
+        tab = tables[ti]
+        here = np.flatnonzero(tab.present[k])
+        tracks = []
+        for c in here:
+            first = max(int(run_start[ti][k, c]), k - obs + 1)
+            idx = np.arange(first, k + 1)
+            tracks.append(Track(id=int(c), times=tab.time(idx), positions=tab.positions[idx, c]))
+        scored = scored_by.get((ti, k))
+        rows = None if scored is None else np.searchsorted(here, scored)
+        for p, layer, acc, raw in zip((predictor, base), layers, accs, raws, strict=True):
+            out = p.predict(tracks, pred, dt)
+            cal = layer.calibrate(tracks, out)
+            if rows is not None:
+                target = np.swapaxes(tab.positions[k + 1 : k + 1 + pred, scored], 0, 1)
+                mean, cov, sources = _rows(cal, rows)
+                acc.add(mean, cov, target, sources)
+                mean, cov, sources = _rows(out, rows)
+                raw.add(mean, cov, target, sources)
+        if scored is not None:
+            target = np.swapaxes(tab.positions[k + 1 : k + 1 + pred, scored], 0, 1)
+            hist = np.swapaxes(tab.positions[k - obs + 1 : k + 1, scored], 0, 1)
+            if obs >= 2:
+                cvl = hist[:, -1:] + (hist[:, -1] - hist[:, -2])[:, None, :] * steps
+            else:
+                cvl = np.repeat(hist[:, -1:], pred, axis=1)
+            last_err += np.linalg.norm(cvl - target, axis=-1).sum(axis=0)
+            n += scored.size
+    last = last_err / n
+    results = []
+    for p, layer, acc, raw in zip((predictor, base), layers, accs, raws, strict=True):
+        r = acc.result(getattr(p, "name", type(p).__name__))
+        r["uncalibrated"] = raw.coverage_result()
+        r["online_scales"] = layer.scales()
+        results.append(r)
+    return {
+        "samples": int(n),
+        "dt": float(dt),
+        "obs": int(obs),
+        "pred": int(pred),
+        "files": [r.name for r in recs],
+        "model": results[0],
+        "cv": results[1],
+        "cv_last_velocity": {"ade": float(last.mean()), "fde": float(last[-1])},
+        "online_calibration": {**cfg.model_dump(), "level": cfg.level if cfg.level is not None else 0.95},
     }
 
 
