@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -277,3 +278,21 @@ def test_predict_eval_command_switches_online_calibration_off() -> None:
     add_predict_eval_parser(parser.add_subparsers(dest="command", required=True))
     assert parser.parse_args(["predict-eval", "--data", "x"]).online is True
     assert parser.parse_args(["predict-eval", "--data", "x", "--no-online-calibration"]).online is False
+
+
+def test_leave_one_out_table_shows_raw_and_online_coverage(tmp_path: Path) -> None:
+    from riskmpc.bench.loo import leave_one_out, markdown_table
+    from riskmpc.prediction.neural.checkpoint import save_checkpoint
+    from riskmpc.prediction.neural.models import TrajectoryModel
+
+    result = evaluate(ConstantVelocityPredictor(accel_noise=0.5), [_wobbly_recording()], dt=0.4, obs=8, pred=6)
+    result["test"] = "wobbly"
+    row = markdown_table([result]).splitlines()[2]
+    m, raw = result["model"], result["model"]["uncalibrated"]
+    assert f"{raw['coverage_68']:.3f} / {raw['coverage_95']:.3f} -> {m['coverage_68']:.3f} / " \
+           f"{m['coverage_95']:.3f}" in row
+    model = TrajectoryModel("gru", 8, 12, hidden=8, displacement_scale=0.3, neighbours=3)
+    save_checkpoint(tmp_path / "crowds_zara01.pt", model,
+                    {"dt": 0.4, "training": {"data": ["crowds_zara01"], "validation": []}, "calibration": {"scales": [1.0] * 12}})
+    with pytest.raises(ValueError, match="has seen crowds_zara01"):
+        leave_one_out(["crowds_zara01"], checkpoints=tmp_path, progress=False)

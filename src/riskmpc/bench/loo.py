@@ -1,9 +1,13 @@
 """Leave-one-recording-out evaluation on the shipped UCY recordings (the acceptance test of the neural
 predictor): for each held-out recording, train on the other five (plus optional simulated episodes),
-evaluate on the held-out one at 0.4 s, 8 -> 12, side by side with constant velocity.
+evaluate on the held-out one at 0.4 s, 8 -> 12, side by side with constant velocity, both through the
+planner's online calibration (``riskmpc.prediction.online``; the coverages without it beside).
 
     python -m riskmpc.bench.loo [--test NAME ...] [--arch gru] [--epochs 40] [--sim 0] [--seed 0]
                                      [--loss nll-ade] [--augment mixed] [--ensemble 4] [--json OUT.json]
+                                     [--checkpoints DIR]
+
+``--checkpoints DIR`` evaluates the models ``DIR/NAME.pt`` trained earlier without NAME instead of training.
 
 Prints a Markdown table with the published reference numbers of ``riskmpc/data/ucy/SOURCE.md`` beside
 ours (those were trained on four other scenes including ETH; UNIV there is students001 + students003).
@@ -46,10 +50,12 @@ def leave_one_out(
     *,
     sim_episodes: int = 0,
     progress: bool = True,
+    checkpoints: Path | None = None,
 ) -> list[dict[str, Any]]:
     """Train on the UCY recordings other than each test one (plus ``sim_episodes`` simulated ones) and
-    evaluate on it with ``evaluate`` (0.4 s, 8 -> 12). Returns one result dict per test recording, with
-    "test", "train_seconds", "training" (metadata) and the evaluation keys."""
+    evaluate on it with ``evaluate`` (0.4 s, 8 -> 12, online calibration on). Returns one result dict per test
+    recording, with "test", "train_seconds", "training" (metadata) and the evaluation keys. ``checkpoints``: a
+    directory of models ``NAME.pt`` trained without NAME, evaluated instead of training (train_seconds None)."""
     cfg = config or TrainConfig(dt=0.4, obs_length=8, pred_length=12)
     for t in tests:
         if t not in UCY_NAMES:
@@ -66,14 +72,23 @@ def leave_one_out(
         train = [r for r in recs if r.name != test] + sims
         held = [r for r in recs if r.name == test]
         t0 = time.perf_counter()
-        result = train_model(train, cfg, progress=progress)
-        seconds = time.perf_counter() - t0
-        predictor = NeuralPredictor(result.model, result.metadata)
+        if checkpoints is not None:
+            predictor = NeuralPredictor.from_checkpoint(Path(checkpoints) / f"{test}.pt")
+            meta = predictor.metadata
+            seconds = None
+            seen = list(meta["training"].get("data", [])) + list(meta["training"].get("validation", []))
+            if test in seen:
+                raise ValueError(f"{Path(checkpoints) / f'{test}.pt'} has seen {test}: trained on {seen}")
+        else:
+            result = train_model(train, cfg, progress=progress)
+            seconds = round(time.perf_counter() - t0, 1)
+            predictor = NeuralPredictor(result.model, result.metadata)
+            meta = result.metadata
         ev = evaluate(predictor, held, dt=cfg.dt, obs=cfg.obs_length, pred=cfg.pred_length, progress=progress)
         ev["test"] = test
-        ev["train_seconds"] = round(seconds, 1)
-        ev["training"] = {k: result.metadata["training"][k] for k in ("validation", "best_epoch", "epochs_run")}
-        ev["calibration"] = result.metadata["calibration"]
+        ev["train_seconds"] = seconds
+        ev["training"] = {k: meta["training"].get(k) for k in ("validation", "best_epoch", "epochs_run")}
+        ev["calibration"] = meta["calibration"]
         out.append(ev)
     return out
 
@@ -82,7 +97,8 @@ def markdown_table(results: Sequence[dict[str, Any]]) -> str:
     """The leave-one-out results as a Markdown table (model vs CV, with the published references)."""
     lines = [
         "| held out | samples | model ADE/FDE | CV (Kalman) ADE/FDE | CV (last vel.) ADE/FDE | ADE / FDE vs CV "
-        "| model NLL | CV NLL | model cov68 / cov95 | CV cov68 / cov95 | published CV / S-LSTM / SingularTraj. |",
+        "| model NLL | CV NLL | model cov68 / cov95, raw -> online | CV cov68 / cov95, raw -> online "
+        "| published CV / S-LSTM / SingularTraj. |",
         "|---|---:|---|---|---|---|---:|---:|---|---|---|",
     ]
     for r in results:
@@ -95,13 +111,21 @@ def markdown_table(results: Sequence[dict[str, Any]]) -> str:
             f"| {r['test']} | {r['samples']} | {m['ade']:.3f}/{m['fde']:.3f} | {c['ade']:.3f}/{c['fde']:.3f} "
             f"| {lv['ade']:.3f}/{lv['fde']:.3f} "
             f"| {100 * (m['ade'] / best_cv_ade - 1):+.1f} % / {100 * (m['fde'] / best_cv_fde - 1):+.1f} % "
-            f"| {m['nll']:.3f} | {c['nll']:.3f} | {m['coverage_68']:.3f} / {m['coverage_95']:.3f} "
-            f"| {c['coverage_68']:.3f} / {c['coverage_95']:.3f} | {ref_s} |"
+            f"| {m['nll']:.3f} | {c['nll']:.3f} | {_coverages(m)} | {_coverages(c)} | {ref_s} |"
         )
     lines.append("")
+    lines.append("Coverage: of the 68 % / 95 % ellipses, without and with the planner's online calibration "
+                 "(riskmpc.prediction.online, the 95 % level, the recording processed in time order). "
+                 "NLL: with it.")
     lines.append("ADE/FDE vs CV: relative to the better of the two constant-velocity baselines. Published numbers "
                  "(SOURCE.md) were trained on four other scenes including ETH; their UNIV is students001+003.")
     return "\n".join(lines)
+
+
+def _coverages(r: dict[str, Any]) -> str:
+    now = f"{r['coverage_68']:.3f} / {r['coverage_95']:.3f}"
+    raw = r.get("uncalibrated")
+    return now if raw is None else f"{raw['coverage_68']:.3f} / {raw['coverage_95']:.3f} -> {now}"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -117,11 +141,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--ensemble", type=int, default=d.ensemble)
     p.add_argument("--neighbours", type=int, default=d.neighbours)
     p.add_argument("--json", type=Path, default=None, help="also write the full results here")
+    p.add_argument("--checkpoints", type=Path, default=None, metavar="DIR",
+                   help="evaluate DIR/NAME.pt (trained without NAME) instead of training")
     a = p.parse_args(argv)
     try:
         cfg = TrainConfig(arch=a.arch, dt=0.4, obs_length=8, pred_length=12, epochs=a.epochs, seed=a.seed,
                           loss=a.loss, augment=a.augment, neighbours=a.neighbours, ensemble=a.ensemble)
-        results = leave_one_out(a.test, cfg, sim_episodes=a.sim)
+        results = leave_one_out(a.test, cfg, sim_episodes=a.sim, checkpoints=a.checkpoints)
     except (ValueError, OSError) as exc:
         print(f"loo: error: {exc}", file=sys.stderr)
         return 2
