@@ -293,6 +293,7 @@ def test_leave_one_out_table_shows_raw_and_online_coverage(tmp_path: Path) -> No
            f"{m['coverage_95']:.3f}" in row
     model = TrajectoryModel("gru", 8, 12, hidden=8, displacement_scale=0.3, neighbours=3)
     save_checkpoint(tmp_path / "crowds_zara01.pt", model,
-                    {"dt": 0.4, "training": {"data": ["crowds_zara01"], "validation": []}, "calibration": {"scales": [1.0] * 12}})
+                    {"dt": 0.4, "training": {"data": ["crowds_zara01"], "validation": []},
+                     "calibration": {"scales": [1.0] * 12}})
     with pytest.raises(ValueError, match="has seen crowds_zara01"):
         leave_one_out(["crowds_zara01"], checkpoints=tmp_path, progress=False)

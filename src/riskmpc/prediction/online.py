@@ -52,6 +52,7 @@ window quantiles of the steps that received scores.
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 from collections.abc import Sequence
@@ -369,8 +370,13 @@ class OnlineCalibration:
         self._group[slot, cols] = groups
         self._target[slot, cols] = made[:, None] + self._dt * np.arange(1, self._horizon + 1)
         self._pending[slot, cols] = det > 0
-        return Prediction(mean=prediction.mean, cov=cov * scale[:, :, None, None], ids=prediction.ids,
-                          radii=prediction.radii, dt=prediction.dt, sources=prediction.sources)
+        # the prediction with the scaled covariances: a copy of the validated one (finite, positive definite times
+        # positive finite scales), without Prediction's checks and copies again (~1/4 of this call's time)
+        out = copy.copy(prediction)
+        scaled = cov * scale[:, :, None, None]
+        scaled.setflags(write=False)
+        object.__setattr__(out, "cov", scaled)
+        return out
 
 
 class OnlineCalibratedPredictor:
