@@ -206,8 +206,9 @@ def _observation(t: float, n: int = 3) -> Observation:
                        tracks=tracks)
 
 
-def test_planner_calibrates_by_default_and_resets_the_layer() -> None:
-    cfg = PlannerConfig()
+def test_planner_calibrates_when_enabled_and_resets_the_layer() -> None:
+    assert not isinstance(Planner(PlannerConfig()).predictor, OnlineCalibratedPredictor)  # off by default
+    cfg = PlannerConfig.model_validate({"predictor": {"online_calibration": {"enabled": True}}})
     planner = Planner(cfg)
     assert isinstance(planner.predictor, OnlineCalibratedPredictor) and planner.predictor.name == "cv"
     assert isinstance(planner.predictor.predictor, ConstantVelocityPredictor)
@@ -229,7 +230,8 @@ def test_configuration_switches_and_the_paper_scenario_pins_it_off() -> None:
     assert isinstance(make_predictor(off), ConstantVelocityPredictor)
     assert isinstance(make_predictor(PlannerConfig.model_validate({"predictor": {"type": "none"}})),
                       StaticPredictor)
-    lv = PlannerConfig.model_validate({"predictor": {"online_calibration": {"level": 0.9, "window": 50}}})
+    lv = PlannerConfig.model_validate({"predictor": {"online_calibration": {"enabled": True, "level": 0.9,
+                                                                          "window": 50}}})
     p = make_predictor(lv)
     assert isinstance(p, OnlineCalibratedPredictor)
     assert p.calibration.level == 0.9 and p.calibration.window == 50

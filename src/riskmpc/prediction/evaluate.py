@@ -17,7 +17,7 @@ parameters) side by side:
   coverages at the top level.
 
 By default (``online=True``) both predictors are evaluated as the planner uses them: through the online
-calibration of ``riskmpc.prediction.online`` (``OnlineCalibrationConfig``'s defaults, the 95 % level), fed every
+calibration of ``riskmpc.prediction.online`` (``OnlineCalibrationConfig``'s parameters, enabled, the 95 % level), fed every
 time step of each recording in time order with every pedestrian in view, starting afresh on each recording from
 the predictor's own covariances; a prediction is scored by the layer only once its true positions have been
 observed, so no evaluated ellipse has seen its own future. ``model.uncalibrated`` and ``cv.uncalibrated`` then
@@ -169,7 +169,7 @@ def evaluate(
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise ValueError(f"{label} must be a positive integer, got {v!r}")
     if online is True:
-        online = OnlineCalibrationConfig()
+        online = OnlineCalibrationConfig(enabled=True)
     elif online is False or online is None:
         online = OnlineCalibrationConfig(enabled=False)
     elif not isinstance(online, OnlineCalibrationConfig):
