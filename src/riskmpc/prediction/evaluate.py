@@ -16,8 +16,8 @@ parameters) side by side:
 * ``per_step``: the same per horizon step; ``coverage_68_per_step`` / ``coverage_95_per_step`` repeat its
   coverages at the top level.
 
-By default (``online=True``) both predictors are evaluated as the planner uses them: through the online
-calibration of ``riskmpc.prediction.online`` (``OnlineCalibrationConfig``'s parameters, enabled, the 95 % level), fed every
+By default (``online=True``) both predictors are evaluated as a planner with ``online_calibration.enabled`` uses
+them: through the online calibration of ``riskmpc.prediction.online`` (default parameters, the 95 % level), fed every
 time step of each recording in time order with every pedestrian in view, starting afresh on each recording from
 the predictor's own covariances; a prediction is scored by the layer only once its true positions have been
 observed, so no evaluated ellipse has seen its own future. ``model.uncalibrated`` and ``cv.uncalibrated`` then
