@@ -33,7 +33,7 @@ def _number(name: str, value: Any, kind: str, ok: Callable[[float], bool], wante
     <wanted>"."""
     try:
         f = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ValueError(f"{name} must be a {kind} number, got {value!r}") from None
     if not (math.isfinite(f) and ok(f)):
         raise ValueError(f"{name} must be {wanted}, got {value!r}")

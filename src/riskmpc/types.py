@@ -12,7 +12,7 @@ heading counter-clockwise from +x).
 from __future__ import annotations
 
 import enum
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -48,18 +48,24 @@ def wrap_angle(angle: Any) -> Any:
     return wrapped
 
 
-def _array(name: str, value: Any, shape: tuple[int | None, ...]) -> FloatArray:
+def _array(name: str, value: Any, shape: tuple[int | None, ...], allow_nonfinite: bool = False) -> FloatArray:
     try:
         arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a numeric array of shape {_shape_str(shape)}, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{name} must be a numeric array of shape {_shape_str(shape)}, got {_short(value)}") from None
     if arr.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, arr.shape, strict=True)):
         raise ValueError(f"{name} must have shape {_shape_str(shape)}, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not allow_nonfinite and not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))[0]
         raise ValueError(f"{name} must be finite, got {arr[tuple(bad)]!r} at index {tuple(int(i) for i in bad)}")
     arr.setflags(write=False)
     return arr
+
+
+def _short(value: Any, limit: int = 200) -> str:
+    """``repr(value)``, cut to ``limit`` characters (a message names the value without printing a huge array)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _shape_str(shape: tuple[int | None, ...]) -> str:
@@ -169,7 +175,10 @@ class RangeScan:
     """A planar range scan taken from the robot pose ``pose`` = (x, y, heading) at the observation time.
 
     ``angles`` are beam directions relative to the robot heading (rad), ``ranges`` the measured distances
-    (m); a beam that hit nothing reports ``max_range`` (or more)."""
+    (m); a beam that hit nothing reports ``max_range`` (or more). Non-finite ranges are read as ROS REP 117
+    defines them: ``+inf`` is "no return within range" (stored as ``max_range``: the beam clears its cells and
+    hits nothing), ``NaN`` an invalid measurement and ``-inf`` "closer than the sensor's minimum range" (both
+    say nothing about where a surface is: the beam is dropped, from ``angles`` too)."""
 
     angles: FloatArray
     ranges: FloatArray
@@ -177,13 +186,19 @@ class RangeScan:
     pose: FloatArray
 
     def __post_init__(self) -> None:
-        angles = _array("RangeScan.angles", self.angles, (None,))
-        ranges = _array("RangeScan.ranges", self.ranges, (angles.size,))
-        if np.any(ranges < 0):
-            raise ValueError(f"RangeScan.ranges must be >= 0, got {float(ranges.min())!r}")
         max_range = checks.finite("RangeScan.max_range", self.max_range)
         if max_range <= 0:
             raise ValueError(f"RangeScan.max_range must be > 0, got {max_range!r}")
+        angles = _array("RangeScan.angles", self.angles, (None,))
+        ranges = _array("RangeScan.ranges", self.ranges, (angles.size,), allow_nonfinite=True)
+        if not np.all(np.isfinite(ranges)):  # REP 117: +inf no return, NaN invalid, -inf too close
+            keep = ~np.isnan(ranges) & (ranges != -np.inf)
+            ranges = np.where(ranges == np.inf, max_range, ranges)[keep]
+            angles = angles[keep]
+            ranges.setflags(write=False)
+            angles.setflags(write=False)
+        if np.any(ranges < 0):
+            raise ValueError(f"RangeScan.ranges must be >= 0, got {float(ranges.min())!r}")
         object.__setattr__(self, "angles", angles)
         object.__setattr__(self, "ranges", ranges)
         object.__setattr__(self, "max_range", max_range)
@@ -209,8 +224,12 @@ class OccupancyGrid:
         res = checks.finite("OccupancyGrid.resolution", self.resolution)
         if res <= 0:
             raise ValueError(f"OccupancyGrid.resolution must be > 0, got {res!r}")
-        ox = checks.finite("OccupancyGrid.origin[0]", self.origin[0])
-        oy = checks.finite("OccupancyGrid.origin[1]", self.origin[1])
+        try:
+            ox_in, oy_in = self.origin
+        except (TypeError, ValueError):
+            raise ValueError(f"OccupancyGrid.origin must be a pair (x, y), got {_short(self.origin)}") from None
+        ox = checks.finite("OccupancyGrid.origin[0]", ox_in)
+        oy = checks.finite("OccupancyGrid.origin[1]", oy_in)
         object.__setattr__(self, "probabilities", p)
         object.__setattr__(self, "origin", (ox, oy))
         object.__setattr__(self, "resolution", res)
@@ -327,6 +346,9 @@ class Observation:
             raise ValueError(f"Observation.goal must be a pair (x, y), got {self.goal!r}") from None
         goal = (checks.finite("Observation.goal[0]", gx), checks.finite("Observation.goal[1]", gy))
         object.__setattr__(self, "goal", goal)
+        if isinstance(self.tracks, str | bytes | Mapping) or not isinstance(self.tracks, Iterable):
+            raise ValueError(f"Observation.tracks must be a sequence of Track objects, got "
+                             f"{type(self.tracks).__name__} {_short(self.tracks)}")
         tracks = tuple(self.tracks)
         for t in tracks:
             if not isinstance(t, Track):
@@ -335,6 +357,11 @@ class Observation:
         if len(set(ids)) != len(ids):
             raise ValueError(f"Observation.tracks must have unique ids, got {ids}")
         object.__setattr__(self, "tracks", tracks)
+        if self.scan is not None and not isinstance(self.scan, RangeScan):
+            raise ValueError(f"Observation.scan must be a RangeScan or None, got {type(self.scan).__name__}")
+        if self.occupancy is not None and not isinstance(self.occupancy, OccupancyGrid):
+            raise ValueError(f"Observation.occupancy must be an OccupancyGrid or None, got "
+                             f"{type(self.occupancy).__name__}")
         if self.goal_heading is not None:
             object.__setattr__(self, "goal_heading", checks.finite("Observation.goal_heading", self.goal_heading))
 
