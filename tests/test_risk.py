@@ -321,9 +321,10 @@ def test_problem_data_and_the_compiled_evaluations_reject_mismatched_shapes():
                                   map_risk_exact(px, np.full(5, 1.2), gridded, cfg))
 
 
-def test_the_solver_and_the_planner_reject_a_prediction_of_another_horizon():
-    """A predictor that returns fewer steps than the horizon is a ValueError naming it (the NLP reads one
-    prediction per step), not a silent read past the arrays."""
+def test_the_solver_and_the_planner_reject_a_prediction_of_another_horizon(caplog):
+    """A prediction with fewer steps than the horizon is a ValueError for the NLP (it reads one prediction per
+    step), not a silent read past the arrays; the planner replaces such a predictor's output by constant
+    velocity for the step, with a WARNING naming it (``docs/realtime.md``)."""
     from riskmpc import Observation, Planner, RobotState, Track
     from riskmpc.planning.solvers import cold_guess
     from riskmpc.planning.solvers.interior_point import IpoptSolver
@@ -346,5 +347,7 @@ def test_the_solver_and_the_planner_reject_a_prediction_of_another_horizon():
     obs = Observation(time=0.3, robot=RobotState(x=0.0, y=0.0, heading=0.0, v=0.0, w=0.0), goal=(5.0, 0.0),
                       tracks=[Track(id=1, times=np.array([0.0, 0.3]), positions=np.array([[2.0, 0.0], [2.0, 0.1]]),
                                     radius=0.3)])
-    with pytest.raises(ValueError, match="predictor 'one-step' returned 1 steps for a horizon of 12"):
-        planner.plan(obs)
+    with caplog.at_level("WARNING", logger="riskmpc"):
+        r = planner.plan(obs)
+    assert r.prediction.horizon == cfg.prediction_horizon and r.prediction.sources == ("cv",)
+    assert any("predictor 'one-step'" in m and "horizon of 12" in m for m in caplog.messages)

@@ -128,8 +128,12 @@ class SolverOptions(FrozenModel):
     """The options every solver has: its time budget and whether a failure raises; the options of each solver
     type below extend them (``SolverConfig``)."""
 
-    max_solve_ms: PositiveFloat = 250.0  # time budget of one solve; over it the best rollout or fallback
+    # time budget of one planning step (perception, the solve and its retry); over it the best rollout or
+    # fallback (docs/realtime.md)
+    max_solve_ms: PositiveFloat = 250.0
     strict: bool = False  # raise instead of falling back
+    # a solve that has not returned this long after the step's deadline is abandoned: the step brakes
+    hang_ms: PositiveFloat = 1000.0
 
     @model_validator(mode="before")
     @classmethod

@@ -10,6 +10,7 @@ neither the compiler nor the cache.
 from __future__ import annotations
 
 import functools
+import logging
 import math
 import time
 from collections.abc import Sequence
@@ -27,7 +28,11 @@ from riskmpc.prediction.base import Predictor
 from riskmpc.prediction.cv import ConstantVelocityPredictor
 from riskmpc.types import FloatArray, Observation, OccupancyGrid, Prediction, RangeScan, RobotState, Track
 
-__all__ = ["compile_kernels", "perceive", "perceived_static_points", "problem_data"]
+__all__ = [
+    "compile_kernels", "perceive", "perceived_static_points", "predict_tracks", "prediction_fault", "problem_data",
+]
+
+_log = logging.getLogger(__name__)  # a predictor's fault at WARNING
 
 
 def perceive(
@@ -38,11 +43,8 @@ def perceive(
     one (otherwise moved with the robot when ``grid.follow``) and updated with its scan. Returns (prediction,
     grid, predict_ms, grid_ms)."""
     t0 = time.perf_counter()
-    prediction = predictor.predict(list(obs.tracks), cfg.prediction_horizon, cfg.dt, now=obs.time)
+    prediction = predict_tracks(obs, predictor, cfg)
     t1 = time.perf_counter()
-    if prediction.num_obstacles and prediction.mean.shape[1] != cfg.prediction_horizon:
-        raise ValueError(f"predictor {getattr(predictor, 'name', type(predictor).__name__)!r} returned "
-                         f"{prediction.mean.shape[1]} steps for a horizon of {cfg.prediction_horizon}")
     if obs.occupancy is not None:
         grid = OccupancyGridMap.from_grid(obs.occupancy, cfg.grid)
     elif cfg.grid.follow:
@@ -50,6 +52,46 @@ def perceive(
     if obs.scan is not None:
         grid.update(obs.scan)
     return prediction, grid, (t1 - t0) * 1e3, (time.perf_counter() - t1) * 1e3
+
+
+def prediction_fault(prediction: object, tracks: Sequence[Track], cfg: PlannerConfig) -> str | None:
+    """What is wrong with a predictor's output for ``tracks`` (None: nothing): not a ``Prediction``, a row
+    count other than the tracks', a horizon other than ``cfg.prediction_horizon``, non-finite numbers or a
+    covariance that is not positive definite (the checks of ``Predictor``'s contract the planner relies on)."""
+    if not isinstance(prediction, Prediction):
+        return f"returned a {type(prediction).__name__}, not a Prediction"
+    mean, cov = np.asarray(prediction.mean), np.asarray(prediction.cov)
+    want = (len(tracks), cfg.prediction_horizon)
+    if mean.shape != (*want, 2) or cov.shape != (*want, 2, 2) or np.shape(prediction.radii) != want[:1]:
+        return (f"returned mean {mean.shape}, cov {cov.shape}, radii {np.shape(prediction.radii)} for "
+                f"{want[0]} tracks and a horizon of {want[1]} (mean {(*want, 2)} expected)")
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov)) and np.all(np.isfinite(prediction.radii))):
+        return "returned non-finite numbers"
+    a, b, c, d = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 0], cov[..., 1, 1]
+    if not (np.all(a > 0) and np.all(d > 0) and np.all(a * d - b * c > 0) and np.allclose(b, c)):
+        return "returned a covariance that is not symmetric positive definite"
+    return None
+
+
+def predict_tracks(obs: Observation, predictor: Predictor, cfg: PlannerConfig) -> Prediction:
+    """``predictor``'s prediction (10)-(14) of ``obs.tracks`` over the horizon. If it raises or its output
+    breaks the contract (``prediction_fault``), a WARNING on the ``riskmpc`` logger says so and the step uses
+    the constant-velocity predictor of ``cfg.predictor`` (with ``solver.strict``: ``ValueError``)."""
+    tracks = list(obs.tracks)
+    try:
+        prediction = predictor.predict(tracks, cfg.prediction_horizon, cfg.dt, now=obs.time)
+        fault = prediction_fault(prediction, tracks, cfg)
+    except Exception as exc:  # a predictor must never crash the loop
+        fault = f"raised {type(exc).__name__}: {exc}"
+    if fault is None:
+        return prediction
+    name = getattr(predictor, "name", type(predictor).__name__)
+    if cfg.solver.strict:
+        raise ValueError(f"predictor {name!r} {fault}")
+    _log.warning("t=%.2f s: predictor %r %s; constant velocity for this step", obs.time, name, fault)
+    pc = cfg.predictor
+    cv = ConstantVelocityPredictor(pc.accel_noise, pc.position_noise, pc.initial_speed_std, pc.max_history)
+    return cv.predict(tracks, cfg.prediction_horizon, cfg.dt, now=obs.time)
 
 
 def begin_step(

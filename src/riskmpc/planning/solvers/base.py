@@ -18,8 +18,8 @@ from riskmpc.planning.risk import safety_violation
 from riskmpc.types import FloatArray
 
 __all__ = [
-    "Guess", "NothingToCompile", "SolveOutput", "Solver", "best_rollout", "cold_guess", "rollout_output",
-    "shifted_guess",
+    "Guess", "NothingToCompile", "SolveOutput", "Solver", "best_rollout", "cold_guess", "deadline_passed",
+    "rollout_output", "shifted_guess",
 ]
 
 
@@ -58,12 +58,16 @@ class Solver(Protocol):
     ``restart()`` puts its state back as built (the sampling solver's random generator; nothing for the
     others); ``wait_until_compiled`` blocks until a compiled solver is loaded where there is one to compile
     (False: none); ``variant`` says how it runs ("vm", "calls", "inline", "acados-rti", ... or None) and
-    ``codegen_error`` why it could not compile, if so."""
+    ``codegen_error`` why it could not compile, if so.
+
+    ``deadline`` is the planning step's deadline (``time.perf_counter()`` seconds; None: ``max_solve_ms``
+    from the start of the solve): the solve returns its best plan by then, as a time-limited one if it had to
+    stop early (``docs/realtime.md``). The planner passes it to a solver whose ``solve`` takes it."""
 
     name: str
     cfg: PlannerConfig
 
-    def solve(self, data: ProblemData, guess: Guess) -> SolveOutput: ...
+    def solve(self, data: ProblemData, guess: Guess, deadline: float | None = None) -> SolveOutput: ...
 
     def restart(self) -> None: ...
 
@@ -119,6 +123,16 @@ class NothingToCompile:
     @property
     def codegen_error(self) -> str | None:
         return None
+
+
+def deadline_passed(data: ProblemData, guess: Guess, cfg: PlannerConfig, name: str) -> SolveOutput:
+    """The ``SolveOutput`` of a solve called after its deadline: the best rollout of the warm start and
+    braking (``best_rollout``), time-limited, without running the solver."""
+    t0 = time.perf_counter()
+    states, controls, how, slack = best_rollout(data, guess, None, cfg)
+    return SolveOutput(True, states, controls, f"{name}: deadline passed before the solve; best rollout ({how})",
+                       solve_ms=(time.perf_counter() - t0) * 1e3, time_limited=True,
+                       max_slack=float(np.max(slack)) if slack.size else 0.0, extra={"rollout": True})
 
 
 def cold_guess(data: ProblemData, cfg: PlannerConfig) -> Guess:

@@ -19,7 +19,7 @@ import numpy as np
 from riskmpc.config import NlpSolverOptions, PlannerConfig, solver_options
 from riskmpc.planning.costs.oracle import ExactSymbolicCosts
 from riskmpc.planning.problem import ProblemData
-from riskmpc.planning.solvers.base import Guess, SolveOutput, best_rollout
+from riskmpc.planning.solvers.base import Guess, SolveOutput, best_rollout, deadline_passed
 from riskmpc.planning.solvers.nlp.budget import TimeBudget
 from riskmpc.planning.solvers.nlp.family import NlpFamily, symbolic_costs
 from riskmpc.planning.solvers.nlp.parameters import NlpParameters
@@ -84,8 +84,10 @@ class InteriorPointSolver:
         return symbolic_costs(self.params, self.nlps, self.oracle, data, states, controls, smooth)
 
     # ------------------------------------------------------------------ solve
-    def solve(self, data: ProblemData, guess: Guess) -> SolveOutput:
+    def solve(self, data: ProblemData, guess: Guess, deadline: float | None = None) -> SolveOutput:
         cfg = self.cfg
+        if deadline is not None and time.perf_counter() >= deadline:  # nothing left: no iteration would fit
+            return deadline_passed(data, guess, cfg, self.name)
         p, lay, t0, parameters_ms = self.params.timed_parameters(data, guess)
         t_build = time.perf_counter()
         nlp = self.nlps.get(lay)

@@ -36,8 +36,9 @@ scores (the plan's report still evaluates the paper's cost on the planner's pred
    weighs 1 + speed_slack |v| / v_max, so that among plans that cannot keep a person's constraint the slower
    ones win.
 
-The solve's time is bounded: the lattice is always scored, the MPPI rounds stop when ``max_solve_ms`` is
-spent. Braking is always a candidate, so a finite plan always exists.
+The solve's time is bounded: the lattice is always scored; an MPPI round starts only if it is expected to end
+before the deadline (the planning step's, else ``max_solve_ms`` after the start of the solve), by the duration
+of the latest round measured. Braking is always a candidate, so a finite plan always exists.
 """
 
 from __future__ import annotations
@@ -186,6 +187,7 @@ class LatticeSolver(NothingToCompile):
         self.interp = np.zeros((self.n, knots))
         self.interp[np.arange(self.n), lo] += 1.0 - frac
         self.interp[np.arange(self.n), hi] += frac
+        self._round_s = 0.0  # the duration of the latest MPPI round (s): whether the next one fits the deadline
 
     def _score(self, u: FloatArray, data: ProblemData, table: MapRiskTable | None) -> tuple[FloatArray, FloatArray]:
         """Project and roll out u (B, N, 2) in place; its states (B, N+1, 5) and costs (B,) (inf if not finite)."""
@@ -200,9 +202,10 @@ class LatticeSolver(NothingToCompile):
         total = np.asarray(sum(terms.values()), dtype=float)
         return x, np.where(np.isfinite(total), total, np.inf)
 
-    def solve(self, data: ProblemData, guess: Guess) -> SolveOutput:
+    def solve(self, data: ProblemData, guess: Guess, deadline: float | None = None) -> SolveOutput:
         t0 = time.perf_counter()
         cfg, o, n = self.cfg, self.options, self.n
+        stop_at = t0 + o.max_solve_ms / 1e3 if deadline is None else deadline
         scored = hypotheses(data, cfg, o)
         table = None
         if data.occupancy is not None and cfg.weights.map > 0:
@@ -220,8 +223,10 @@ class LatticeSolver(NothingToCompile):
         time_limited = False
         nominal = best_u
         for it in range(o.iterations):
-            if (time.perf_counter() - t0) * 1e3 > o.max_solve_ms:
+            t_round = time.perf_counter()
+            if t_round + self._round_s > stop_at:
                 time_limited = True
+                self._round_s *= 0.5  # a stall measured once does not skip the rounds of every later solve
                 break
             iters = it + 1
             noise = self.rng.standard_normal((o.samples, self.interp.shape[1], 2)) * self.sigma
@@ -243,6 +248,7 @@ class LatticeSolver(NothingToCompile):
             if mc[0] < best_j:
                 best_u, best_x, best_j, how = mean_u[0].copy(), mx[0].copy(), float(mc[0]), "mppi mean"
             nominal = best_u
+            self._round_s = time.perf_counter() - t_round
         return rollout_output(best_x, best_u, best_j, scored, cfg, t0=t0, message=how, iterations=iters,
                               time_limited=time_limited,
                               extra={"rollout": True, "candidates": len(u) + iters * (o.samples + 1)})

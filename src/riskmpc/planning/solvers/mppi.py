@@ -43,10 +43,10 @@ class SamplingSolver(NothingToCompile):
         """A new random generator seeded with ``seed``."""
         self.rng = np.random.default_rng(seed)
 
-    def solve(self, data: ProblemData, guess: Guess) -> SolveOutput:
+    def solve(self, data: ProblemData, guess: Guess, deadline: float | None = None) -> SolveOutput:
         t0 = time.perf_counter()
         cfg, sc, n = self.cfg, self.options, self.n
-        budget = sc.max_solve_ms / 1000.0
+        budget = sc.max_solve_ms / 1000.0 if deadline is None else deadline - t0
         nominal, _ = clip_controls(guess.controls, data.x0, cfg)
         best_u, best_x, best_j = nominal, None, math.inf
         table = None

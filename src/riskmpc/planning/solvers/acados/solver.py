@@ -32,7 +32,7 @@ from riskmpc.planning.costs.oracle import ExactSymbolicCosts
 from riskmpc.planning.problem import ProblemData
 from riskmpc.planning.risk import safety_violation
 from riskmpc.planning.solvers.acados.ocp import STATUS, AcadosOcp, check_options, stage_parameters
-from riskmpc.planning.solvers.base import Guess, SolveOutput, best_rollout
+from riskmpc.planning.solvers.base import Guess, SolveOutput, best_rollout, deadline_passed
 from riskmpc.planning.solvers.nlp.family import NlpFamily, symbolic_costs
 from riskmpc.planning.solvers.nlp.layout import Layout
 from riskmpc.planning.solvers.nlp.parameters import NlpParameters
@@ -129,8 +129,10 @@ class AcadosSolver:
         xs[0, :5] = data.x0  # x_0 is the measured state, whatever the guess starts from
         return xs, stages[:, ocp.nx :].copy()
 
-    def solve(self, data: ProblemData, guess: Guess) -> SolveOutput:
+    def solve(self, data: ProblemData, guess: Guess, deadline: float | None = None) -> SolveOutput:
         cfg = self.cfg
+        if deadline is not None and time.perf_counter() >= deadline:  # nothing left: no iteration would fit
+            return deadline_passed(data, guess, cfg, self.name)
         # RTI reads patches of the map table around its linearisation points (``AcadosOcp.local_map``): no table
         p, lay, t0, parameters_ms = self.params.timed_parameters(data, guess, table=self.mode != "rti")
         t_build = time.perf_counter()
