@@ -221,17 +221,38 @@ def _apply_scan(l: np.ndarray, mark: np.ndarray, touched: np.ndarray, x: float, 
     min(range, max_range); a sample inside the grid marks its cell free; a reading below ``max_range`` marks
     its end point's cell hit (hit wins). Each marked cell then gets its one increment and the clamp.
     ``mark`` (ny nx,) is zero on entry and on return (scratch kept between scans: no allocation of the grid);
-    ``touched`` (ny nx,) receives the updated cells, each once: returns their number."""
+    ``touched`` (ny nx,) receives the updated cells, each once: returns their number. Only the samples of a
+    beam's stretch through the grid are visited."""
     cx = (x - ox) / res
     cy = (y - oy) / res
     nb = ranges.shape[0]
     counts = np.empty(nb, dtype=np.intp)
     for b in range(nb):
-        counts[b] = int(math.ceil(2.0 * (min(ranges[b], max_range) / res)))
+        counts[b] = int(math.ceil(min(2.0 * (min(ranges[b], max_range) / res), 4.0e18)))
     nt = 0
     for b in range(nb):
         c, s = cos[b], sin[b]
-        for j in range(counts[b]):
+        # only the samples that can lie inside the grid: t in [t_in, t_out] of the beam's line through the
+        # window [0, nx] x [0, ny] (cells), one sample of margin each side (the same samples, the same cells, and
+        # a beam from far away or of a huge range costs what its part inside the window costs)
+        t_in, t_out = 0.0, math.inf
+        if c == 0.0:
+            if cx < 0.0 or cx >= nx:
+                t_out = -1.0
+        else:
+            a, z = -cx / c, (nx - cx) / c
+            t_in, t_out = max(t_in, min(a, z)), min(t_out, max(a, z))
+        if s == 0.0:
+            if cy < 0.0 or cy >= ny:
+                t_out = -1.0
+        else:
+            a, z = -cy / s, (ny - cy) / s
+            t_in, t_out = max(t_in, min(a, z)), min(t_out, max(a, z))
+        if not t_out >= t_in:  # misses the window (or NaN): no sample inside
+            continue
+        j0 = max(0, int(min(2.0 * t_in, 4.0e18)) - 1)
+        j1 = counts[b] if t_out == math.inf else min(counts[b], int(min(2.0 * t_out, 4.0e18)) + 2)
+        for j in range(j0, j1):
             t = j * 0.5
             gx = c * t + cx
             gy = s * t + cy
