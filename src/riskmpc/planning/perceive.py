@@ -29,7 +29,8 @@ from riskmpc.prediction.cv import ConstantVelocityPredictor
 from riskmpc.types import FloatArray, Observation, OccupancyGrid, Prediction, RangeScan, RobotState, Track
 
 __all__ = [
-    "compile_kernels", "perceive", "perceived_static_points", "predict_tracks", "prediction_fault", "problem_data",
+    "MAX_COORDINATE", "MAX_RADIUS", "MAX_RATE", "check_magnitudes", "compile_kernels", "perceive",
+    "perceived_static_points", "predict_tracks", "prediction_fault", "problem_data",
 ]
 
 _log = logging.getLogger(__name__)  # a predictor's fault at WARNING
@@ -94,6 +95,43 @@ def predict_tracks(obs: Observation, predictor: Predictor, cfg: PlannerConfig) -
     return cv.predict(tracks, cfg.prediction_horizon, cfg.dt, now=obs.time)
 
 
+#: the largest magnitudes a planner accepts (beyond them the squares of the costs overflow, or the numbers are
+#: a unit error): coordinates (m; a UTM northing is 1e7), speeds and turn rates, and radii (m)
+MAX_COORDINATE = 1.0e8
+MAX_RATE = 1.0e6
+MAX_RADIUS = 1.0e3
+
+
+def check_magnitudes(obs: Observation) -> None:
+    """A ``ValueError`` naming the field if a coordinate of ``obs`` (robot, goal, tracks' positions, scan pose,
+    grid origin) exceeds ``MAX_COORDINATE`` in magnitude, the robot's speed or turn rate ``MAX_RATE``, or a
+    track's radius ``MAX_RADIUS``: values every field's own check accepts (finite numbers) but no planning
+    step can use."""
+    r = obs.robot
+    for name, value, bound in (("robot.x", r.x, MAX_COORDINATE), ("robot.y", r.y, MAX_COORDINATE),
+                               ("robot.v", r.v, MAX_RATE), ("robot.w", r.w, MAX_RATE),
+                               ("goal[0]", obs.goal[0], MAX_COORDINATE), ("goal[1]", obs.goal[1], MAX_COORDINATE)):
+        if abs(value) > bound:
+            raise ValueError(f"Observation.{name} must be at most {bound:g} in magnitude for planning, got {value!r}")
+    for i, t in enumerate(obs.tracks):
+        if t.radius > MAX_RADIUS:
+            raise ValueError(f"Observation.tracks[{i}] Track(id={t.id}).radius must be at most {MAX_RADIUS:g} m "
+                             f"for planning, got {t.radius!r}")
+        big = float(np.max(np.abs(t.positions)))
+        if big > MAX_COORDINATE:
+            raise ValueError(f"Observation.tracks[{i}] Track(id={t.id}).positions must be at most "
+                             f"{MAX_COORDINATE:g} m in magnitude for planning, got {big!r}")
+    if obs.scan is not None and float(np.max(np.abs(obs.scan.pose[:2]))) > MAX_COORDINATE:
+        raise ValueError(f"Observation.scan.pose must be at most {MAX_COORDINATE:g} m in magnitude for planning, "
+                         f"got {obs.scan.pose.tolist()}")
+    if obs.occupancy is not None:
+        g = obs.occupancy
+        far = max(abs(g.origin[0]), abs(g.origin[1])) + g.resolution * max(g.shape)
+        if far > MAX_COORDINATE:
+            raise ValueError(f"Observation.occupancy must lie within {MAX_COORDINATE:g} m of the origin for "
+                             f"planning, got origin {g.origin} and resolution {g.resolution!r}")
+
+
 def begin_step(
     who: str, obs: Observation, predictor: Predictor, grid: OccupancyGridMap, cfg: PlannerConfig
 ) -> tuple[float, Prediction, OccupancyGridMap, float, float]:
@@ -103,6 +141,7 @@ def begin_step(
     if not isinstance(obs, Observation):
         raise ValueError(f"{who}.plan needs an Observation, got {type(obs).__name__}")
     t_start = time.perf_counter()
+    check_magnitudes(obs)
     return (t_start, *perceive(obs, predictor, grid, cfg))
 
 

@@ -350,7 +350,10 @@ def _attempt(label: str, message: str, ok: bool, res: SolveOutput | None = None)
     return {"start": label, "message": message, "iterations": 0 if res is None else res.iterations, "ok": ok,
             "solve_ms": 0.0 if res is None else res.solve_ms,
             "parameters_ms": float(extra.get("parameters_ms", 0.0)),
-            "library_ms": float(extra.get("library_ms", 0.0))}
+            "library_ms": float(extra.get("library_ms", 0.0)),
+            # the solver's own timings (ms) beyond these, e.g. the crowd solver's lattice_ms and round_ms
+            "timing": {k: float(v) for k, v in extra.items()
+                       if k.endswith("_ms") and k not in ("parameters_ms", "library_ms") and isinstance(v, float)}}
 
 
 def warm_up_observation(cfg: PlannerConfig, obstacles: int = 16) -> Observation:

@@ -217,6 +217,7 @@ class LatticeSolver(NothingToCompile):
         labels = ["warm start", "brake"] + ["lattice"] * len(lattice)
         u = np.concatenate([np.asarray(guess.controls, dtype=float)[None], brake, lattice])
         x, cost = self._score(u, scored, table)
+        lattice_ms = (time.perf_counter() - t0) * 1e3
         k = int(np.argmin(cost))
         best_u, best_x, best_j, how = u[k].copy(), x[k].copy(), float(cost[k]), labels[k]
         iters = 0
@@ -251,4 +252,5 @@ class LatticeSolver(NothingToCompile):
             self._round_s = time.perf_counter() - t_round
         return rollout_output(best_x, best_u, best_j, scored, cfg, t0=t0, message=how, iterations=iters,
                               time_limited=time_limited,
-                              extra={"rollout": True, "candidates": len(u) + iters * (o.samples + 1)})
+                              extra={"rollout": True, "candidates": len(u) + iters * (o.samples + 1),
+                                     "lattice_ms": lattice_ms, "round_ms": self._round_s * 1e3})
