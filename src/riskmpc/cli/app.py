@@ -8,6 +8,7 @@
     riskmpc predict-eval ...
     riskmpc bench ...            (see riskmpc.bench.commands)
     riskmpc bench-speed ...      (see riskmpc.bench.speed)
+    riskmpc soak ...             (see riskmpc.bench.soak)
     riskmpc replay-bag ...       (see riskmpc.ros.commands)
     riskmpc record-bag ...
 """
@@ -115,6 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     sc.set_defaults(func=_cmd_scenarios)
 
     from riskmpc.bench.commands import add_bench_parser
+    from riskmpc.bench.soak import add_soak_parser
     from riskmpc.bench.speed import add_bench_speed_parser
     from riskmpc.cli.predict import add_predict_eval_parser, add_train_parser
     from riskmpc.ros.commands import add_ros_parsers
@@ -123,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_predict_eval_parser(sub)
     add_bench_parser(sub)
     add_bench_speed_parser(sub)
+    add_soak_parser(sub)
     add_ros_parsers(sub)
     return parser
 
