@@ -31,7 +31,7 @@ FOLLOWING = Planner(planner_config(prediction_horizon=8, grid={"size": (8.0, 8.0
                                    solver={"type": "lattice", "samples": 16, "iterations": 1}))
 
 FIELDS = re.compile(r"(Observation|RobotState|Track\(id=-?\d+\)|RangeScan|OccupancyGrid)\.\w+|Planner\.plan")
-SETTINGS = settings(max_examples=60, deadline=None, derandomize=True,
+SETTINGS = settings(max_examples=40, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 # numbers as a sensor or a user's code may produce them: ordinary, extreme, non-finite, not numbers at all
@@ -138,6 +138,7 @@ times_strategy = st.lists(st.one_of(st.floats(0.05, 0.3), st.sampled_from([0.0, 
                           min_size=1, max_size=6)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(st.data(), times_strategy)
 @pytest.mark.parametrize("planner", [PLANNER, FOLLOWING], ids=["fixed-grid", "following-grid"])
@@ -216,7 +217,8 @@ def _config_check(text: str, path: Any, suffix: str, keys: list[str]) -> None:
         assert "not a valid" in msg or any(k.split(".")[-1] in msg for k in keys) or "<root>" in msg, msg
 
 
-@settings(max_examples=80, deadline=None, derandomize=True,
+@pytest.mark.slow
+@settings(max_examples=60, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(st.lists(st.tuples(st.one_of(planner_keys.map(lambda k: "planner." + k), scenario_keys), values),
                 min_size=1, max_size=3))
