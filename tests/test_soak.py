@@ -31,7 +31,9 @@ def test_a_short_soak_records_every_step(record):
         r["slow_step_count"] > len(r["slow_steps"])
     assert all(e["ms"] > r["max_solve_ms"] for e in r["slow_steps"])
     m = r["rss_mb"]
-    assert m["start"] > 0 and m["end"] > 0 and m["growth"] == pytest.approx(m["end"] - m["start"])
+    assert m["start"] > 0 and m["end"] > 0 and m["settle_steps"] == 119  # the default 500, within 120 steps
+    assert m["growth"] == pytest.approx(m["end"] - m["settled"])
+    assert m["growth_from_start"] == pytest.approx(m["end"] - m["start"])
     c = r["contract"]
     assert c["max_within_budget"] == (s["max"] <= r["budget_ms"])
     assert c["p99_within_3x_p50"] == (s["p99"] <= 3 * s["p50"])

@@ -9,11 +9,13 @@ The planner runs the library's defaults (``PlannerConfig()``, the crowd solver) 
 
 Every ``plan`` call is timed from outside (``time.perf_counter`` around the call: what a robot's loop waits), and
 the process's resident memory (RSS, ``/proc/self/status``; ``resource`` where there is no ``/proc``) is read
-after the warm-up and at the end. The result says whether the contract held:
+after the warm-up, after ``settle_steps`` steps and at the end (the first episode raises it once, by 10-15 MB:
+the allocator's arenas of the solve thread and NumPy's caches fill; it then stays flat, so a leak shows as
+growth after the settling). The result says whether the contract held:
 
 * ``max_ms <= budget_ms`` with ``budget_ms = max_solve_ms + overhead_ms`` (``OVERHEAD_MS``);
 * ``p99_ms <= 3 p50_ms``;
-* RSS growth <= ``RSS_GROWTH_MB``.
+* RSS growth after the settling <= ``RSS_GROWTH_MB``.
 
 As ``bench-speed`` does, BLAS and torch run on one thread and the process's objects are frozen out of the
 garbage collector after the build (``gc.freeze``). Speed is measured here only; no unit test asserts on it.
@@ -72,6 +74,7 @@ def soak(
     seed: int = 0,
     max_solve_ms: float | None = None,
     threads: int | None = 1,
+    settle_steps: int = 500,
     progress: bool = False,
 ) -> dict[str, Any]:
     """Run the soak of the module docstring; returns its record (see ``format_soak`` for the fields)."""
@@ -117,6 +120,8 @@ def soak(
     gc.collect()
     gc.freeze()
     rss_start = rss_mb()
+    settle = min(max(0, settle_steps), steps - 1)
+    rss_settled = rss_start
     load_start = os.getloadavg() if hasattr(os, "getloadavg") else None
     slow_ms = float(cfg.solver.max_solve_ms)
     slow: list[dict[str, Any]] = []
@@ -146,6 +151,8 @@ def soak(
                 obs, _, _, _, info = world.step(result.control)
                 collisions += int(bool(info["collision"]))
                 done += 1
+                if done == settle:
+                    rss_settled = rss_mb()
                 bar.update(1)
     finally:
         bar.close()
@@ -177,7 +184,10 @@ def soak(
         # the planner measured itself (predict, map, solve, total)
         "slow_steps": sorted(slow, key=lambda e: -e["ms"])[:20],
         "slow_step_count": len(slow),
-        "rss_mb": {"start": rss_start, "end": rss_end, "growth": rss_end - rss_start},
+        # after the warm-up, after the first settle_steps steps (the allocator's arenas and NumPy's caches
+        # filled), at the end; growth: end - settled (what a leak would show), growth_from_start: end - start
+        "rss_mb": {"start": rss_start, "settled": rss_settled, "end": rss_end, "settle_steps": settle,
+                   "growth": rss_end - rss_settled, "growth_from_start": rss_end - rss_start},
         "statuses": dict(statuses),
         "collision_steps": collisions,
         "gc": {"collections": len(pauses), "max_pause_ms": max(pauses, default=0.0)},
@@ -189,7 +199,7 @@ def soak(
     record["contract"] = {
         "max_within_budget": mx <= budget,
         "p99_within_3x_p50": p99 <= P99_OVER_P50 * p50,
-        "rss_growth_within_5mb": rss_end - rss_start <= RSS_GROWTH_MB,
+        "rss_growth_within_5mb": rss_end - rss_settled <= RSS_GROWTH_MB,
     }
     record["contract"]["held"] = all(record["contract"].values())
     return record
@@ -206,7 +216,8 @@ def format_soak(r: dict[str, Any]) -> str:
         f"step (plan call) ms: p50 {s['p50']:.2f}  p90 {s['p90']:.2f}  p99 {s['p99']:.2f}  max {s['max']:.2f}"
         f"  (budget {r['max_solve_ms']:.0f} + {r['overhead_ms']:.0f} = {r['budget_ms']:.0f} ms; "
         f"{r['over_budget_steps']} steps over it)",
-        f"RSS MB: start {m['start']:.1f}  end {m['end']:.1f}  growth {m['growth']:+.2f}",
+        f"RSS MB: after warm-up {m['start']:.1f}  after {m['settle_steps']} steps {m['settled']:.1f}  end "
+        f"{m['end']:.1f}  growth {m['growth']:+.2f} (from the warm-up {m['growth_from_start']:+.2f})",
         "statuses: " + ", ".join(f"{k} {v}" for k, v in sorted(r["statuses"].items())),
         f"contract: max within budget {mark[c['max_within_budget']]}; p99 <= 3 p50 {mark[c['p99_within_3x_p50']]}; "
         f"RSS growth <= {RSS_GROWTH_MB:.0f} MB {mark[c['rss_growth_within_5mb']]}",
@@ -220,7 +231,8 @@ def format_soak(r: dict[str, Any]) -> str:
 def _cmd_soak(args: argparse.Namespace) -> int:
     record = soak(args.steps, obstacles=args.obstacles, episode_steps=args.episode_steps, solver=args.solver,
                   predictor=args.predictor, seed=args.seed, max_solve_ms=args.max_solve_ms,
-                  threads=args.threads if args.threads > 0 else None, progress=not (args.quiet or args.json))
+                  threads=args.threads if args.threads > 0 else None, settle_steps=args.settle_steps,
+                  progress=not (args.quiet or args.json))
     if args.out:
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -258,6 +270,9 @@ def add_soak_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="the step's time budget (default: the solver's, 60 ms for lattice)")
     p.add_argument("--threads", type=int, default=1,
                    help="BLAS/torch threads during the run (default 1; 0 leaves the libraries' defaults)")
+    p.add_argument("--settle-steps", type=int, default=500,
+                   help="steps before the RSS baseline of the growth is read (default 500: the first episode "
+                        "fills the allocator's arenas and NumPy's caches, a one-time rise)")
     p.add_argument("--out", help="also write the JSON record to this file")
     p.add_argument("--json", action="store_true", help="print the JSON record instead of the summary")
     p.add_argument("--check", action="store_true", help="exit with status 1 if the contract did not hold")
