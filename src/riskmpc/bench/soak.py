@@ -122,6 +122,7 @@ def soak(
     rss_start = rss_mb()
     settle = min(max(0, settle_steps), steps - 1)
     rss_settled = rss_start
+    rss_episodes: list[float] = []  # at the start of each episode: a leak grows, a filled allocator stays flat
     load_start = os.getloadavg() if hasattr(os, "getloadavg") else None
     slow_ms = float(cfg.solver.max_solve_ms)
     slow: list[dict[str, Any]] = []
@@ -136,6 +137,7 @@ def soak(
             planner.reset()
             obs, _ = world.reset(seed=sc.seed)
             episodes += 1
+            rss_episodes.append(round(rss_mb(), 2))
             for _ in range(min(episode_steps, steps - done)):
                 t = time.perf_counter()
                 result = planner.plan(obs)
@@ -187,7 +189,8 @@ def soak(
         # after the warm-up, after the first settle_steps steps (the allocator's arenas and NumPy's caches
         # filled), at the end; growth: end - settled (what a leak would show), growth_from_start: end - start
         "rss_mb": {"start": rss_start, "settled": rss_settled, "end": rss_end, "settle_steps": settle,
-                   "growth": rss_end - rss_settled, "growth_from_start": rss_end - rss_start},
+                   "growth": rss_end - rss_settled, "growth_from_start": rss_end - rss_start,
+                   "episodes": rss_episodes},
         "statuses": dict(statuses),
         "collision_steps": collisions,
         "gc": {"collections": len(pauses), "max_pause_ms": max(pauses, default=0.0)},
