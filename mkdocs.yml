@@ -18,6 +18,7 @@ nav:
       - Architecture: architecture.md
       - Solvers: solvers.md
       - Prediction: prediction.md
+      - Real time: realtime.md
       - Faults: faults.md
   - API reference: api.md
 markdown_extensions:
