@@ -223,7 +223,7 @@ def test_sigkill_at_random_points_loses_only_episodes_in_flight(tmp_path):
     stored, and at most one more (committed just before the kill); the final store is complete and equals an
     uninterrupted run's, episode by episode."""
     suite, suite_path = _suite(tmp_path, steps=12)
-    planners, episodes = ["dwa", "mpc-none:sampling"], 5
+    planners, episodes = ["dwa", "mpc-none:sampling"], 10
     ref = run_benchmark(suite, planners, episodes, out=tmp_path / "ref", workers=1, progress=False, keep_logs=2)
     expected = {(r.planner, r.seed): r for r in ref.completed}
     assert len(expected) == len(planners) * episodes
@@ -255,7 +255,7 @@ def test_sigkill_at_random_points_loses_only_episodes_in_flight(tmp_path):
         while proc.poll() is None and time.monotonic() < deadline:
             seen = sum(bool(STORED.search(x)) for x in list(lines))
             if kills < 6 and seen >= wait_for:
-                time.sleep(float(rng.uniform(0.0, 0.6)))
+                time.sleep(float(rng.uniform(0.0, 0.3)))
                 proc.send_signal(signal.SIGKILL)
                 killed = True
                 break
