@@ -36,10 +36,10 @@ test: setup-dev
 	$(VENV)/bin/ruff check src tests examples
 	$(VENV)/bin/mypy src
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet --site-dir build/site
-	$(VENV)/bin/pytest -q
+	$(VENV)/bin/pytest -q -n auto --maxprocesses 4
 
 test-fast: setup-dev
-	$(VENV)/bin/pytest -q -m "not slow"
+	$(VENV)/bin/pytest -q -n auto --maxprocesses 4 -m "not slow"
 
 lint: setup-dev
 	$(VENV)/bin/ruff check src tests examples
