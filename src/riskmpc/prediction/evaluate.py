@@ -180,7 +180,6 @@ def evaluate(
     acc_model = _Accumulator(pred)
     acc_cv = _Accumulator(pred)
     last_err = np.zeros(pred)
-    steps = np.arange(1, pred + 1)[None, :, None]
     length = obs + pred
     tables = [scene_table(r) for r in recs]
     jobs: list[tuple[int, int]] = []
@@ -211,42 +210,57 @@ def evaluate(
     for (ti, k), scored in tqdm(list(zip(jobs, scored_at, strict=True)), desc="predict-eval", unit="step",
                                 disable=not progress):
         tab = tables[ti]
-        here = np.flatnonzero(tab.present[k])
-        tracks = []
-        for c in here:
-            first = max(int(run_start[ti][k, c]), k - obs + 1)
-            idx = np.arange(first, k + 1)
-            tracks.append(Track(id=int(c), times=tab.time(idx), positions=tab.positions[idx, c]))
+        here, tracks = _tracks_at(tab, run_start[ti], k, obs)
         rows = np.searchsorted(here, scored)
         target = np.swapaxes(tab.positions[k + 1 : k + 1 + pred, scored], 0, 1)
-        hist = np.swapaxes(tab.positions[k - obs + 1 : k + 1, scored], 0, 1)
         for p, acc in ((predictor, acc_model), (base, acc_cv)):
             out = _predict_subset(p, tracks, rows, pred, float(dt))
             acc.add(np.asarray(out.mean), np.asarray(out.cov), target, out.sources)
-        if obs >= 2:
-            cvl = hist[:, -1:] + (hist[:, -1] - hist[:, -2])[:, None, :] * steps
-        else:
-            cvl = np.repeat(hist[:, -1:], pred, axis=1)
-        last_err += np.linalg.norm(cvl - target, axis=-1).sum(axis=0)
+        last_err += _last_velocity_errors(tab, k, scored, target, obs, pred)
         n += scored.size
-    last = last_err / n
+    models = (acc_model.result(getattr(predictor, "name", type(predictor).__name__)),
+              acc_cv.result(getattr(base, "name", "cv")))
+    return _report(n, dt, obs, pred, recs, models, last_err / n, None)
+
+
+def _tracks_at(tab: Any, run_start: np.ndarray, k: int, obs: int) -> tuple[np.ndarray, list[Track]]:
+    """The columns of the pedestrians present at row ``k`` of the scene table ``tab`` and their tracks: the
+    last ``obs`` samples of each one's current run (``run_start`` (T, J): the first row of the run)."""
+    here = np.flatnonzero(tab.present[k])
+    tracks = []
+    for c in here:
+        idx = np.arange(max(int(run_start[k, c]), k - obs + 1), k + 1)
+        tracks.append(Track(id=int(c), times=tab.time(idx), positions=tab.positions[idx, c]))
+    return here, tracks
+
+
+def _last_velocity_errors(tab: Any, k: int, scored: np.ndarray, target: np.ndarray, obs: int,
+                          pred: int) -> FloatArray:
+    """(pred,) displacement errors summed over the ``scored`` pedestrians of row ``k`` of the prediction that
+    holds the last observed velocity (the last position when ``obs`` is 1)."""
+    hist = np.swapaxes(tab.positions[k - obs + 1 : k + 1, scored], 0, 1)
+    if obs >= 2:
+        steps = np.arange(1, pred + 1)[None, :, None]
+        cvl = hist[:, -1:] + (hist[:, -1] - hist[:, -2])[:, None, :] * steps
+    else:
+        cvl = np.repeat(hist[:, -1:], pred, axis=1)
+    return np.asarray(np.linalg.norm(cvl - target, axis=-1).sum(axis=0), dtype=float)
+
+
+def _report(n: int, dt: float, obs: int, pred: int, recs: Sequence[Recording], models: tuple[dict[str, Any], ...],
+            last: FloatArray, online: dict[str, Any] | None) -> dict[str, Any]:
+    """The JSON-ready result of ``evaluate`` (keys in its docstring)."""
     return {
         "samples": int(n),
         "dt": float(dt),
         "obs": int(obs),
         "pred": int(pred),
         "files": [r.name for r in recs],
-        "model": acc_model.result(getattr(predictor, "name", type(predictor).__name__)),
-        "cv": acc_cv.result(getattr(base, "name", "cv")),
+        "model": models[0],
+        "cv": models[1],
         "cv_last_velocity": {"ade": float(last.mean()), "fde": float(last[-1])},
-        "online_calibration": None,
+        "online_calibration": online,
     }
-
-
-def _layer(cfg: OnlineCalibrationConfig) -> OnlineCalibration:
-    return OnlineCalibration(level=cfg.level if cfg.level is not None else 0.95, gamma=cfg.gamma,
-                             window=cfg.window, min_scores=cfg.min_scores, track_weight=cfg.track_weight,
-                             young_points=cfg.young_points)
 
 
 def _rows(p: Prediction, rows: np.ndarray) -> tuple[FloatArray, FloatArray, tuple[str, ...]]:
@@ -258,11 +272,11 @@ def _evaluate_online(predictor: Predictor, base: Predictor, tables: list[Any], r
                      obs: int, pred: int, cfg: OnlineCalibrationConfig, progress: bool) -> dict[str, Any]:
     """``evaluate`` through the online calibration: every time step of each recording in time order, every
     pedestrian in view predicted and given to the layer, the windows of ``jobs`` scored."""
-    layers = (_layer(cfg), _layer(cfg))
+    level = cfg.level if cfg.level is not None else 0.95
+    layers = (OnlineCalibration.from_config(cfg, level), OnlineCalibration.from_config(cfg, level))
     accs = (_Accumulator(pred), _Accumulator(pred))
     raws = (_Accumulator(pred), _Accumulator(pred))
     last_err = np.zeros(pred)
-    steps = np.arange(1, pred + 1)[None, :, None]
     scored_by = {job: sc for job, sc in zip(jobs, scored_at, strict=True)}
     work = [(ti, int(k)) for ti, tab in enumerate(tables) for k in np.flatnonzero(tab.present.any(axis=1))]
     n = 0
@@ -273,50 +287,28 @@ def _evaluate_online(predictor: Predictor, base: Predictor, tables: list[Any], r
             for layer in layers:
                 layer.reset()
         tab = tables[ti]
-        here = np.flatnonzero(tab.present[k])
-        tracks = []
-        for c in here:
-            first = max(int(run_start[ti][k, c]), k - obs + 1)
-            idx = np.arange(first, k + 1)
-            tracks.append(Track(id=int(c), times=tab.time(idx), positions=tab.positions[idx, c]))
+        here, tracks = _tracks_at(tab, run_start[ti], k, obs)
         scored = scored_by.get((ti, k))
         rows = None if scored is None else np.searchsorted(here, scored)
+        target = None if scored is None else np.swapaxes(tab.positions[k + 1 : k + 1 + pred, scored], 0, 1)
         for p, layer, acc, raw in zip((predictor, base), layers, accs, raws, strict=True):
             out = p.predict(tracks, pred, dt)
             cal = layer.calibrate(tracks, out)
-            if rows is not None:
-                target = np.swapaxes(tab.positions[k + 1 : k + 1 + pred, scored], 0, 1)
+            if rows is not None and target is not None:
                 mean, cov, sources = _rows(cal, rows)
                 acc.add(mean, cov, target, sources)
                 mean, cov, sources = _rows(out, rows)
                 raw.add(mean, cov, target, sources)
-        if scored is not None:
-            target = np.swapaxes(tab.positions[k + 1 : k + 1 + pred, scored], 0, 1)
-            hist = np.swapaxes(tab.positions[k - obs + 1 : k + 1, scored], 0, 1)
-            if obs >= 2:
-                cvl = hist[:, -1:] + (hist[:, -1] - hist[:, -2])[:, None, :] * steps
-            else:
-                cvl = np.repeat(hist[:, -1:], pred, axis=1)
-            last_err += np.linalg.norm(cvl - target, axis=-1).sum(axis=0)
+        if scored is not None and target is not None:
+            last_err += _last_velocity_errors(tab, k, scored, target, obs, pred)
             n += scored.size
-    last = last_err / n
     results = []
     for p, layer, acc, raw in zip((predictor, base), layers, accs, raws, strict=True):
         r = acc.result(getattr(p, "name", type(p).__name__))
         r["uncalibrated"] = raw.coverage_result()
         r["online_scales"] = layer.scales()
         results.append(r)
-    return {
-        "samples": int(n),
-        "dt": float(dt),
-        "obs": int(obs),
-        "pred": int(pred),
-        "files": [r.name for r in recs],
-        "model": results[0],
-        "cv": results[1],
-        "cv_last_velocity": {"ade": float(last.mean()), "fde": float(last[-1])},
-        "online_calibration": {**cfg.model_dump(), "level": cfg.level if cfg.level is not None else 0.95},
-    }
+    return _report(n, dt, obs, pred, recs, tuple(results), last_err / n, {**cfg.model_dump(), "level": level})
 
 
 def _predict_subset(predictor: Any, tracks: list[Track], rows: np.ndarray, horizon: int, dt: float) -> Any:

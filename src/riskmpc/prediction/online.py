@@ -60,6 +60,7 @@ from typing import Any
 
 import numpy as np
 
+from riskmpc.config import OnlineCalibrationConfig
 from riskmpc.prediction.base import Predictor
 from riskmpc.prediction.neural.calibration import chi2_2dof_quantile
 from riskmpc.types import FloatArray, Prediction, Track
@@ -118,6 +119,13 @@ class OnlineCalibration:
         self._horizon = 0
         self._dt = 0.0
         self.reset()
+
+    @classmethod
+    def from_config(cls, cfg: OnlineCalibrationConfig, default_level: float) -> OnlineCalibration:
+        """The layer of ``predictor.online_calibration`` (``cfg``), at ``cfg.level`` or else ``default_level``."""
+        return cls(level=cfg.level if cfg.level is not None else default_level, gamma=cfg.gamma,
+                   window=cfg.window, min_scores=cfg.min_scores, track_weight=cfg.track_weight,
+                   young_points=cfg.young_points)
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:

@@ -26,10 +26,7 @@ def online_calibrated(predictor: Predictor, cfg: PlannerConfig) -> Predictor:
     oc = cfg.predictor.online_calibration
     if not oc.enabled or isinstance(predictor, OnlineCalibratedPredictor | StaticPredictor):
         return predictor
-    level = oc.level if oc.level is not None else 1.0 - cfg.risk.chance_epsilon
-    layer = OnlineCalibration(level=level, gamma=oc.gamma, window=oc.window, min_scores=oc.min_scores,
-                              track_weight=oc.track_weight, young_points=oc.young_points)
-    return OnlineCalibratedPredictor(predictor, layer)
+    return OnlineCalibratedPredictor(predictor, OnlineCalibration.from_config(oc, 1.0 - cfg.risk.chance_epsilon))
 
 
 def _base_predictor(cfg: PlannerConfig) -> Predictor:
