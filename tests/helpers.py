@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -58,3 +59,26 @@ def problem(
     )
     return cfg, data
 
+
+
+TINY_SUITE = """
+name = "{name}"
+description = "a user suite: the paper generator, few movers, short episodes"
+generator = "paper"
+steps = {steps}
+[params]
+movers = [{movers[0]}, {movers[1]}]
+static = [{static[0]}, {static[1]}]
+# behaviour, not speed: no wall-time budget and no mid-run switch to compiled code, so runs are reproducible
+[scenario.planner.solver]
+max_solve_ms = 60000
+codegen = false
+"""
+
+
+def write_tiny_suite(folder: Path, *, name: str = "tiny", steps: int = 3, movers: tuple[int, int] = (2, 3),
+                     static: tuple[int, int] = (1, 1)) -> Path:
+    """A small user suite file ``folder/NAME.toml`` (the paper generator, results independent of the load)."""
+    path = Path(folder) / f"{name}.toml"
+    path.write_text(TINY_SUITE.format(name=name, steps=steps, movers=movers, static=static))
+    return path

@@ -25,20 +25,7 @@ from riskmpc.bench.stats import (
 from riskmpc.bench.store import EpisodeRecord, ResultStore, StoreError
 from riskmpc.bench.suites import builtin_suites, load_suite, make_episode, parse_suite_arg
 from riskmpc.config import ConfigError
-
-TINY = """
-name = "tiny"
-description = "a user suite: the paper generator, few movers, very short episodes"
-generator = "paper"
-steps = {steps}
-[params]
-movers = [2, 3]
-static = [1, 1]
-# behaviour, not speed: no wall-time budget and no mid-run switch to compiled code, so runs are reproducible
-[scenario.planner.solver]
-max_solve_ms = 60000
-codegen = false
-"""
+from tests.helpers import write_tiny_suite
 
 
 def _untimed(metrics):
@@ -46,9 +33,7 @@ def _untimed(metrics):
 
 
 def _tiny(tmp_path, steps=3):
-    path = tmp_path / "tiny.toml"
-    path.write_text(TINY.format(steps=steps))
-    return load_suite(path)
+    return load_suite(write_tiny_suite(tmp_path, steps=steps))
 
 
 # --------------------------------------------------------------------------- suites
@@ -347,8 +332,7 @@ def test_cli_bench_json_and_report(tmp_path, capsys):
     import matplotlib
 
     matplotlib.use("Agg")
-    path = tmp_path / "tiny.toml"
-    path.write_text(TINY.format(steps=3))
+    path = write_tiny_suite(tmp_path, steps=3)
     parser = argparse.ArgumentParser()
     add_bench_parser(parser.add_subparsers(dest="command"))
     out = tmp_path / "out"
@@ -380,8 +364,7 @@ def test_bench_runs_a_users_planner_class_and_exports_the_episodes(tmp_path, cap
     episodes as one flat table, metrics as columns, the same numbers as the store."""
     pa = pytest.importorskip("pyarrow.parquet")
     monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "examples"))
-    path = tmp_path / "tiny.toml"
-    path.write_text(TINY.format(steps=20))
+    path = write_tiny_suite(tmp_path, steps=20)
     parser = argparse.ArgumentParser()
     add_bench_parser(parser.add_subparsers(dest="command"))
     out = tmp_path / "out"

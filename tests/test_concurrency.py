@@ -18,26 +18,11 @@ from riskmpc.bench.planners import build_planner, parse_planner, planner_config_
 from riskmpc.bench.suites import load_suite, make_episode
 from riskmpc.planning.solvers.nlp.layout import Layout, index
 from riskmpc.world.simulator import run_episode
+from tests.helpers import write_tiny_suite
 
 REPO = Path(__file__).resolve().parents[1]
-SUITE = """
-name = "threads"
-description = "short paper episodes, no wall-time budget (results must not depend on the load)"
-generator = "paper"
-steps = 12
-[params]
-movers = [3, 4]
-static = [1, 2]
-[scenario.planner.solver]
-max_solve_ms = 60000
-codegen = false
-"""
-
-
 def _suite(folder: Path):
-    path = folder / "threads.toml"
-    path.write_text(SUITE)
-    return load_suite(path)
+    return load_suite(write_tiny_suite(folder, name="threads", steps=12, movers=(3, 4), static=(1, 2)))
 
 
 def _digest(log) -> str:

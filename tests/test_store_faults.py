@@ -4,6 +4,7 @@ but the episodes in flight, nothing duplicated or corrupted)."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import re
@@ -13,6 +14,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -23,25 +25,11 @@ from riskmpc.bench.store import LOCK_NAME, EpisodeRecord, ResultStore, StoreErro
 from riskmpc.bench.suites import load_suite
 from riskmpc.log import EpisodeLog
 from tests.faults import read_only_dir
+from tests.helpers import write_tiny_suite
 
 REPO = Path(__file__).resolve().parents[1]
-SUITE = """
-name = "tiny"
-description = "a user suite: the paper generator, few movers, short episodes"
-generator = "paper"
-steps = {steps}
-[params]
-movers = [2, 3]
-static = [1, 1]
-[scenario.planner.solver]
-max_solve_ms = 60000
-codegen = false
-"""
-
-
 def _suite(tmp_path: Path, steps: int = 3):
-    path = tmp_path / "tiny.toml"
-    path.write_text(SUITE.format(steps=steps))
+    path = write_tiny_suite(tmp_path, steps=steps)
     return load_suite(path), path
 
 
@@ -65,21 +53,30 @@ HOLD_LOCK = (
 )
 
 
-# --------------------------------------------------------------------------- one writer per output folder
-def test_a_second_bench_on_one_output_folder_is_refused(tmp_path):
-    suite, _ = _suite(tmp_path)
-    out = tmp_path / "run"
+
+@contextlib.contextmanager
+def _lock_held_elsewhere(out: Path) -> Iterator[int]:
+    """Another process holds the lock of the output folder ``out`` while the block runs; yields its pid. It is
+    killed with SIGKILL afterwards (the system releases its lock)."""
     holder = subprocess.Popen([sys.executable, "-c", HOLD_LOCK, str(out)], stdin=subprocess.PIPE,
                               stdout=subprocess.PIPE, text=True, env=_child_env())
     try:
         assert holder.stdout is not None and holder.stdout.readline().strip() == "locked"
+        yield holder.pid
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+# --------------------------------------------------------------------------- one writer per output folder
+def test_a_second_bench_on_one_output_folder_is_refused(tmp_path):
+    suite, _ = _suite(tmp_path)
+    out = tmp_path / "run"
+    with _lock_held_elsewhere(out) as pid:
         with pytest.raises(StoreError, match=rf"{re.escape(str(out))} is in use by another riskmpc bench "
-                                             rf"\(pid {holder.pid} on .+\); wait for it"):
+                                             rf"\(pid {pid} on .+\); wait for it"):
             run_benchmark(suite, ["dwa"], 1, out=out, workers=1, progress=False)
         assert not (out / "results.sqlite").exists()
-    finally:
-        holder.kill()  # SIGKILL: the system releases its lock
-        holder.wait()
     run = run_benchmark(suite, ["dwa"], 1, out=out, workers=1, progress=False)
     assert len(run.completed) == 1
     # re-entrant in one thread (the CLI holds it around the run and the report), exclusive between threads
@@ -104,16 +101,10 @@ def test_a_second_bench_on_one_output_folder_is_refused(tmp_path):
 def test_the_cli_refuses_a_second_bench(tmp_path):
     _, path = _suite(tmp_path)
     out = tmp_path / "run"
-    holder = subprocess.Popen([sys.executable, "-c", HOLD_LOCK, str(out)], stdin=subprocess.PIPE,
-                              stdout=subprocess.PIPE, text=True, env=_child_env())
-    try:
-        assert holder.stdout is not None and holder.stdout.readline().strip() == "locked"
+    with _lock_held_elsewhere(out):
         proc = subprocess.run([sys.executable, "-c", BENCH, "bench", "--suite", str(path), "--planners",
                                "dwa", "--episodes", "1", "--workers", "1", "--out", str(out), "--quiet"],
                               capture_output=True, text=True, env=_child_env(), timeout=300)
-    finally:
-        holder.kill()
-        holder.wait()
     assert proc.returncode == 2 and "is in use by another riskmpc bench" in proc.stderr, proc.stderr
 
 
