@@ -213,6 +213,16 @@ def _probability(l: np.ndarray) -> FloatArray:
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
+def _clip_to_slab(t_in: float, t_out: float, p: float, d: float, n: float) -> tuple[float, float]:
+    """[t_in, t_out] narrowed to the t where p + d t lies in [0, n] (one axis of the grid window, in cells);
+    t_out = -1 when the line never does (d = 0 with p outside [0, n))."""
+    if d == 0.0:
+        return (t_in, -1.0) if p < 0.0 or p >= n else (t_in, t_out)
+    a, z = -p / d, (n - p) / d
+    return max(t_in, min(a, z)), min(t_out, max(a, z))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _apply_scan(l: np.ndarray, mark: np.ndarray, touched: np.ndarray, x: float, y: float, cos: np.ndarray,
                 sin: np.ndarray, ranges: np.ndarray, max_range: float, ox: float, oy: float, res: float, nx: int,
                 ny: int, d_free: float, d_hit: float, l_min: float, l_max: float) -> int:  # pragma: no cover - compiled
@@ -235,19 +245,8 @@ def _apply_scan(l: np.ndarray, mark: np.ndarray, touched: np.ndarray, x: float, 
         # only the samples that can lie inside the grid: t in [t_in, t_out] of the beam's line through the
         # window [0, nx] x [0, ny] (cells), one sample of margin each side (the same samples, the same cells, and
         # a beam from far away or of a huge range costs what its part inside the window costs)
-        t_in, t_out = 0.0, math.inf
-        if c == 0.0:
-            if cx < 0.0 or cx >= nx:
-                t_out = -1.0
-        else:
-            a, z = -cx / c, (nx - cx) / c
-            t_in, t_out = max(t_in, min(a, z)), min(t_out, max(a, z))
-        if s == 0.0:
-            if cy < 0.0 or cy >= ny:
-                t_out = -1.0
-        else:
-            a, z = -cy / s, (ny - cy) / s
-            t_in, t_out = max(t_in, min(a, z)), min(t_out, max(a, z))
+        t_in, t_out = _clip_to_slab(0.0, math.inf, cx, c, nx)
+        t_in, t_out = _clip_to_slab(t_in, t_out, cy, s, ny)
         if not t_out >= t_in:  # misses the window (or NaN): no sample inside
             continue
         j0 = max(0, int(min(2.0 * t_in, 4.0e18)) - 1)
