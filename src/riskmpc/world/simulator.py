@@ -102,15 +102,10 @@ class World:
         return self._unscored.copy()
 
     def _track_appearances(self) -> None:
-        pos = self.obstacles.positions
-        n = len(pos)
-        if self._present.shape != (n,):
-            self._present = np.zeros(n, dtype=bool)
-            self._unscored = np.zeros(n, dtype=bool)
-        if n == 0:
-            return
-        p = self.state[:2]
-        per = np.hypot(pos[:, 0] - p[0], pos[:, 1] - p[1]) - self.obstacles.radii - self.cfg.robot.radius
+        per = self.clearance()[1]
+        if self._present.shape != per.shape:
+            self._present = np.zeros(per.shape, dtype=bool)
+            self._unscored = np.zeros(per.shape, dtype=bool)
         present = np.isfinite(per)
         touching = present & (per < 0.0)
         self._unscored = touching & (self._unscored | ~self._present)
