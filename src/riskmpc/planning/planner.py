@@ -221,9 +221,10 @@ class Planner:
             guess = make_guess()
             res = self._solve(data, guess, deadline, obs.time)
             solve_ms += res.solve_ms
-            valid = res.success and _plan_fault(res, cfg) is None
-            if res.success and not valid:
-                res.message = f"{res.message}; {_plan_fault(res, cfg)}"
+            fault = _plan_fault(res, cfg) if res.success else None
+            valid = res.success and fault is None
+            if fault is not None:
+                res.message = f"{res.message}; {fault}"
             if not valid and (res.success or res.message.startswith("raised ")):
                 faults.append(f"{label}: {res.message}")
             attempts.append(_attempt(label, res.message, valid, res))
