@@ -26,6 +26,7 @@ from riskmpc.planning.costs import costs_and_risk
 from riskmpc.planning.problem import ProblemData
 from riskmpc.prediction.base import Predictor
 from riskmpc.prediction.cv import ConstantVelocityPredictor
+from riskmpc.prediction.registry import constant_velocity
 from riskmpc.types import FloatArray, Observation, OccupancyGrid, Prediction, RangeScan, RobotState, Track
 
 __all__ = [
@@ -90,9 +91,7 @@ def predict_tracks(obs: Observation, predictor: Predictor, cfg: PlannerConfig) -
     if cfg.solver.strict:
         raise ValueError(f"predictor {name!r} {fault}")
     _log.warning("t=%.2f s: predictor %r %s; constant velocity for this step", obs.time, name, fault)
-    pc = cfg.predictor
-    cv = ConstantVelocityPredictor(pc.accel_noise, pc.position_noise, pc.initial_speed_std, pc.max_history)
-    return cv.predict(tracks, cfg.prediction_horizon, cfg.dt, now=obs.time)
+    return constant_velocity(cfg).predict(tracks, cfg.prediction_horizon, cfg.dt, now=obs.time)
 
 
 #: the largest magnitudes a planner accepts (beyond them the squares of the costs overflow, or the numbers are

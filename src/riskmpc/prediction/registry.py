@@ -8,7 +8,7 @@ from riskmpc.prediction.base import Predictor
 from riskmpc.prediction.cv import ConstantVelocityPredictor, StaticPredictor
 from riskmpc.prediction.online import OnlineCalibratedPredictor, OnlineCalibration
 
-__all__ = ["PREDICTORS", "make_predictor", "online_calibrated"]
+__all__ = ["PREDICTORS", "constant_velocity", "make_predictor", "online_calibrated"]
 
 PREDICTORS = ("cv", "none", "neural")
 
@@ -29,10 +29,17 @@ def online_calibrated(predictor: Predictor, cfg: PlannerConfig) -> Predictor:
     return OnlineCalibratedPredictor(predictor, OnlineCalibration.from_config(oc, 1.0 - cfg.risk.chance_epsilon))
 
 
+def constant_velocity(cfg: PlannerConfig) -> ConstantVelocityPredictor:
+    """The constant-velocity predictor (8)-(9) with the noise and history settings of ``cfg.predictor``
+    (whatever its ``type``: also the fallback of a planning step whose predictor failed)."""
+    pc = cfg.predictor
+    return ConstantVelocityPredictor(pc.accel_noise, pc.position_noise, pc.initial_speed_std, pc.max_history)
+
+
 def _base_predictor(cfg: PlannerConfig) -> Predictor:
     pc = cfg.predictor
     if pc.type == "cv":
-        return ConstantVelocityPredictor(pc.accel_noise, pc.position_noise, pc.initial_speed_std, pc.max_history)
+        return constant_velocity(cfg)
     if pc.type == "none":
         return StaticPredictor(pc.position_noise)
     if pc.type == "neural":

@@ -34,7 +34,7 @@ from riskmpc.model.limits import brake_speed, clip_controls
 from riskmpc.model.reference import reference_heading
 from riskmpc.planning.costs import aggregate_risk
 from riskmpc.planning.perceive import begin_step, compile_kernels, perceived_static_points, problem_data
-from riskmpc.prediction.cv import ConstantVelocityPredictor
+from riskmpc.prediction.registry import constant_velocity
 from riskmpc.types import Control, FloatArray, Observation, PlanResult, PlanStatus, Prediction, wrap_angle
 
 __all__ = ["HeadingTracking", "People", "VelocityPlanner", "plan_risk"]
@@ -109,9 +109,7 @@ class VelocityPlanner:
         self.tracking = tracking if tracking is not None else HeadingTracking()
         if not isinstance(self.tracking, HeadingTracking):
             raise ValueError(f"tracking must be a HeadingTracking, got {type(tracking).__name__}")
-        p = cfg.predictor
-        self.predictor = ConstantVelocityPredictor(p.accel_noise, p.position_noise, p.initial_speed_std,
-                                                   p.max_history)
+        self.predictor = constant_velocity(cfg)
         self.grid = OccupancyGridMap(cfg.grid)
         compile_kernels()
         self._u_prev = np.zeros(2)
