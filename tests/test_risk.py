@@ -266,7 +266,8 @@ def test_compiled_obstacle_risk_is_the_shared_formulation(j, n, b, seed, truncat
 
 def test_occupancy_at_cells_is_the_containing_cell():
     """The compiled cell lookup of (16): c(p) = floor((p - origin) / res); inside the grid its occupancy and its
-    centre, outside the prior and the point itself, for points off and on the cell edges (NumPy reference)."""
+    centre, outside the prior and the centre of the cell that continues the grid's lattice there, for points off
+    and on the cell edges (NumPy reference); a non-finite point is the prior and itself."""
     from riskmpc.planning.costs.map import occupancy_at_cells
 
     rng = np.random.default_rng(3)
@@ -284,8 +285,13 @@ def test_occupancy_at_cells_is_the_containing_cell():
         ixc, iyc = np.clip(ix, 0, nx - 1), np.clip(iy, 0, ny - 1)
         occ, cx, cy = occupancy_at_cells(grid, px, py, 0.4)
         np.testing.assert_array_equal(occ, np.where(inside, grid.probabilities[iyc, ixc], 0.4))
-        np.testing.assert_array_equal(cx, np.where(inside, grid.origin[0] + (ixc + 0.5) * res, px))
-        np.testing.assert_array_equal(cy, np.where(inside, grid.origin[1] + (iyc + 0.5) * res, py))
+        np.testing.assert_array_equal(cx, grid.origin[0] + (ix + 0.5) * res)
+        np.testing.assert_array_equal(cy, grid.origin[1] + (iy + 0.5) * res)
+    grid = OccupancyGrid(probabilities=np.full((2, 2), 0.9), origin=(0.0, 0.0), resolution=0.5)
+    occ, cx, cy = occupancy_at_cells(grid, np.array([np.nan, np.inf, 0.2]), np.array([0.1, 0.1, -np.inf]), 0.4)
+    np.testing.assert_array_equal(occ, [0.4, 0.4, 0.4])
+    np.testing.assert_array_equal(cx, [np.nan, np.inf, 0.2])
+    np.testing.assert_array_equal(cy, [0.1, 0.1, -np.inf])
 
 
 def test_problem_data_and_the_compiled_evaluations_reject_mismatched_shapes():

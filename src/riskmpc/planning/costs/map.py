@@ -56,8 +56,9 @@ class MapRisk:
 def occupancy_at_cells(grid: OccupancyGrid | None, px: FloatArray, py: FloatArray, prior: float) -> tuple[
     FloatArray, FloatArray, FloatArray
 ]:
-    """Occupancy p_k(c(p)) and the centre of cell c(p) for points (...); outside the grid: the prior, and
-    the point itself as 'centre'."""
+    """Occupancy p_k(c(p)) and the centre of cell c(p) for points (...). The cells continue the grid's lattice
+    beyond its edges: outside the grid c(p) is the cell the grid would have there, of occupancy ``prior`` (the
+    map knows nothing of it). A non-finite point (or one beyond 1e15 cells) gets the prior and itself as 'centre'."""
     if grid is None:
         return np.full(np.shape(px), prior), np.asarray(px, float), np.asarray(py, float)
     px, py = np.broadcast_arrays(np.asarray(px, dtype=np.float64), np.asarray(py, dtype=np.float64))
@@ -72,19 +73,21 @@ def occupancy_at_cells(grid: OccupancyGrid | None, px: FloatArray, py: FloatArra
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _cells_at(px: np.ndarray, py: np.ndarray, p: np.ndarray, ox: float, oy: float, res: float, prior: float,
               occ: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> None:  # pragma: no cover - compiled
-    """``occupancy_at_cells`` for flat points: the cell c(p) = floor((p - origin) / res); inside the grid its
-    occupancy and centre, outside (or a non-finite point) the prior and the point itself."""
+    """``occupancy_at_cells`` for flat points: the cell c(p) = floor((p - origin) / res) and its centre; inside
+    the grid its occupancy, outside the prior (a non-finite point, or one beyond 1e15 cells: the prior and the point itself)."""
     ny, nx = p.shape
     for k in range(px.size):
-        fx = math.floor((px[k] - ox) / res)
-        fy = math.floor((py[k] - oy) / res)
-        if fx >= 0 and fx < nx and fy >= 0 and fy < ny:
-            ix, iy = int(fx), int(fy)
-            occ[k] = p[iy, ix]
-            cx[k] = ox + (ix + 0.5) * res
-            cy[k] = oy + (iy + 0.5) * res
-        else:
+        ax, ay = (px[k] - ox) / res, (py[k] - oy) / res
+        if not (abs(ax) < 1e15 and abs(ay) < 1e15):  # not finite (or no cell index in an int64)
             occ[k], cx[k], cy[k] = prior, px[k], py[k]
+            continue
+        fx, fy = math.floor(ax), math.floor(ay)
+        cx[k] = ox + (fx + 0.5) * res
+        cy[k] = oy + (fy + 0.5) * res
+        if fx >= 0 and fx < nx and fy >= 0 and fy < ny:
+            occ[k] = p[int(fy), int(fx)]
+        else:
+            occ[k] = prior
 
 
 def map_risk_exact(
@@ -173,7 +176,9 @@ def _small_gemm(a: FloatArray, b: FloatArray) -> FloatArray:
 class MapRiskTable:
     """R_k(c) of (16)-(18) tabulated on the cells within ``radius`` of ``center``: ``table(px, py)`` equals
     ``map_risk_exact(px, py, data, cfg)`` exactly (the value of a point is that of its cell), computed once
-    per solve instead of once per sample. Points outside the window are evaluated directly."""
+    per solve instead of once per sample. The window is not cut at the grid's edges: its cells beyond them are
+    those of ``occupancy_at_cells`` (the prior), so a robot near the edge of its map reads the table too.
+    Points outside the window are evaluated directly."""
 
     def __init__(self, data: ProblemData, cfg: PlannerConfig, center: FloatArray, radius: float,
                  factorised: bool = False) -> None:
@@ -185,11 +190,10 @@ class MapRiskTable:
         if g is None:
             raise ValueError("MapRiskTable needs an occupancy grid to define the cells")
         res, (ox, oy) = g.resolution, g.origin
-        ny, nx = g.shape
-        self.ix0 = max(0, int(np.floor((center[0] - radius - ox) / res)))
-        self.iy0 = max(0, int(np.floor((center[1] - radius - oy) / res)))
-        ix1 = min(nx, int(np.floor((center[0] + radius - ox) / res)) + 1)
-        iy1 = min(ny, int(np.floor((center[1] + radius - oy) / res)) + 1)
+        self.ix0 = int(np.floor((center[0] - radius - ox) / res))
+        self.iy0 = int(np.floor((center[1] - radius - oy) / res))
+        ix1 = int(np.floor((center[0] + radius - ox) / res)) + 1
+        iy1 = int(np.floor((center[1] + radius - oy) / res)) + 1
         xs = ox + (np.arange(self.ix0, max(ix1, self.ix0)) + 0.5) * res
         ys = oy + (np.arange(self.iy0, max(iy1, self.iy0)) + 0.5) * res
         cx, cy = np.meshgrid(xs, ys)

@@ -188,6 +188,7 @@ class LatticeSolver(NothingToCompile):
         self.interp[np.arange(self.n), lo] += 1.0 - frac
         self.interp[np.arange(self.n), hi] += frac
         self._round_s = 0.0  # the duration of the latest MPPI round (s): whether the next one fits the deadline
+        self._round_ms_seen = 0.0  # the latest round as measured (s), for the record: _round_s decays when skipped
 
     def _score(self, u: FloatArray, data: ProblemData, table: MapRiskTable | None) -> tuple[FloatArray, FloatArray]:
         """Project and roll out u (B, N, 2) in place; its states (B, N+1, 5) and costs (B,) (inf if not finite)."""
@@ -216,8 +217,14 @@ class LatticeSolver(NothingToCompile):
         lattice = manoeuvres(data.x0, data.goal, cfg, o)
         labels = ["warm start", "brake"] + ["lattice"] * len(lattice)
         u = np.concatenate([np.asarray(guess.controls, dtype=float)[None], brake, lattice])
+        t_score = time.perf_counter()
         x, cost = self._score(u, scored, table)
-        lattice_ms = (time.perf_counter() - t0) * 1e3
+        now = time.perf_counter()
+        lattice_ms = (now - t0) * 1e3
+        # a round scores o.samples + 1 sequences: at least as long as that share of the lattice's scoring in this
+        # solve (what makes this solve slow, e.g. a crowd that grew, makes its rounds slow too), and as the last
+        # round measured
+        round_s = max(self._round_s, (now - t_score) * (o.samples + 1) / len(u))
         k = int(np.argmin(cost))
         best_u, best_x, best_j, how = u[k].copy(), x[k].copy(), float(cost[k]), labels[k]
         iters = 0
@@ -225,7 +232,7 @@ class LatticeSolver(NothingToCompile):
         nominal = best_u
         for it in range(o.iterations):
             t_round = time.perf_counter()
-            if t_round + self._round_s > stop_at:
+            if t_round + round_s > stop_at:
                 time_limited = True
                 self._round_s *= 0.5  # a stall measured once does not skip the rounds of every later solve
                 break
@@ -249,8 +256,8 @@ class LatticeSolver(NothingToCompile):
             if mc[0] < best_j:
                 best_u, best_x, best_j, how = mean_u[0].copy(), mx[0].copy(), float(mc[0]), "mppi mean"
             nominal = best_u
-            self._round_s = time.perf_counter() - t_round
+            round_s = self._round_s = self._round_ms_seen = time.perf_counter() - t_round
         return rollout_output(best_x, best_u, best_j, scored, cfg, t0=t0, message=how, iterations=iters,
                               time_limited=time_limited,
                               extra={"rollout": True, "candidates": len(u) + iters * (o.samples + 1),
-                                     "lattice_ms": lattice_ms, "round_ms": self._round_s * 1e3})
+                                     "lattice_ms": lattice_ms, "round_ms": self._round_ms_seen * 1e3})
