@@ -154,6 +154,39 @@ def test_map_risk_table_equals_direct_evaluation():
                                rtol=1e-12)
 
 
+def test_map_risk_table_covers_its_window_beyond_the_grid_edges(monkeypatch):
+    """Near the edge of the map the table spans the whole window: its cells beyond the grid are the lattice's
+    continuation at the prior, equal to the direct evaluation there (exact and factorised), and no point of the
+    window is evaluated directly; an extreme window is bounded (``_MAX_HALF_CELLS``) and still exact."""
+    from riskmpc.planning.costs import map as map_costs
+    from tests.helpers import problem
+
+    cfg, data = problem(obstacles=4, static=0, seed=5)
+    rng = np.random.default_rng(1)
+    res = data.occupancy.resolution
+    real = map_costs.map_risk_exact
+    calls: list[int] = []
+
+    def counted(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    for factorised in (False, True):
+        table = map_costs.MapRiskTable(data, cfg, np.array([0.5, 9.5]), 3.0, factorised=factorised)
+        assert table.ix0 < 0 and table.iy0 + table.values.shape[0] > data.occupancy.shape[0]  # past two edges
+        assert table.values.shape == (int(6.0 / res) + 1, int(6.0 / res) + 1)
+        pts = np.array([0.5, 9.5]) + rng.uniform(-2.9, 2.9, (400, 2))
+        with monkeypatch.context() as m:
+            m.setattr(map_costs, "map_risk_exact", counted)
+            got = table(pts[:, 0], pts[:, 1])
+        assert not calls
+        np.testing.assert_allclose(got, real(pts[:, 0], pts[:, 1], data, cfg), rtol=1e-10, atol=1e-12)
+    huge = map_costs.MapRiskTable(data, cfg, data.x0[:2], 1e6)
+    assert huge.values.shape == (2 * map_costs._MAX_HALF_CELLS + 1,) * 2
+    far = np.array([[1e3, -2e3], [data.x0[0] + 0.1, data.x0[1]]])
+    np.testing.assert_allclose(huge(far[:, 0], far[:, 1]), real(far[:, 0], far[:, 1], data, cfg), rtol=1e-12)
+
+
 def test_smooth_truncated_risk_follows_the_exact_one_without_a_kink():
     """With ``influence_distance`` the smooth risk is 1/(smin(z, z_c) + eps) - 1/(z_c + eps): within a few
     percent of the exact truncated (23) away from the corner, never negative, and with a bounded second

@@ -74,7 +74,8 @@ def occupancy_at_cells(grid: OccupancyGrid | None, px: FloatArray, py: FloatArra
 def _cells_at(px: np.ndarray, py: np.ndarray, p: np.ndarray, ox: float, oy: float, res: float, prior: float,
               occ: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> None:  # pragma: no cover - compiled
     """``occupancy_at_cells`` for flat points: the cell c(p) = floor((p - origin) / res) and its centre; inside
-    the grid its occupancy, outside the prior (a non-finite point, or one beyond 1e15 cells: the prior and the point itself)."""
+    the grid its occupancy, outside the prior (a non-finite point, or one beyond 1e15 cells: the prior and the
+    point itself)."""
     ny, nx = p.shape
     for k in range(px.size):
         ax, ay = (px[k] - ox) / res, (py[k] - oy) / res
@@ -173,12 +174,16 @@ def _small_gemm(a: FloatArray, b: FloatArray) -> FloatArray:
     return out
 
 
+_MAX_HALF_CELLS = 256  # a MapRiskTable spans at most 2 * 256 + 1 cells per axis (2 MB of values)
+
+
 class MapRiskTable:
     """R_k(c) of (16)-(18) tabulated on the cells within ``radius`` of ``center``: ``table(px, py)`` equals
     ``map_risk_exact(px, py, data, cfg)`` exactly (the value of a point is that of its cell), computed once
     per solve instead of once per sample. The window is not cut at the grid's edges: its cells beyond them are
-    those of ``occupancy_at_cells`` (the prior), so a robot near the edge of its map reads the table too.
-    Points outside the window are evaluated directly."""
+    those of ``occupancy_at_cells`` (the prior), so a robot near the edge of its map reads the table too. The
+    window is at most ``2 * _MAX_HALF_CELLS + 1`` cells wide (51 m at 0.1 m cells: more than any robot reaches
+    in a horizon); points outside it are evaluated directly."""
 
     def __init__(self, data: ProblemData, cfg: PlannerConfig, center: FloatArray, radius: float,
                  factorised: bool = False) -> None:
@@ -190,10 +195,11 @@ class MapRiskTable:
         if g is None:
             raise ValueError("MapRiskTable needs an occupancy grid to define the cells")
         res, (ox, oy) = g.resolution, g.origin
-        self.ix0 = int(np.floor((center[0] - radius - ox) / res))
-        self.iy0 = int(np.floor((center[1] - radius - oy) / res))
-        ix1 = int(np.floor((center[0] + radius - ox) / res)) + 1
-        iy1 = int(np.floor((center[1] + radius - oy) / res)) + 1
+        span = min(float(radius), _MAX_HALF_CELLS * res)  # a bounded table: beyond it, the direct evaluation
+        self.ix0 = int(np.floor((center[0] - span - ox) / res))
+        self.iy0 = int(np.floor((center[1] - span - oy) / res))
+        ix1 = int(np.floor((center[0] + span - ox) / res)) + 1
+        iy1 = int(np.floor((center[1] + span - oy) / res)) + 1
         xs = ox + (np.arange(self.ix0, max(ix1, self.ix0)) + 0.5) * res
         ys = oy + (np.arange(self.iy0, max(iy1, self.iy0)) + 0.5) * res
         cx, cy = np.meshgrid(xs, ys)
