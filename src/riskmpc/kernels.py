@@ -41,7 +41,8 @@ def dispatchers() -> dict[str, Any]:
     for name in ("riskmpc.model.dynamics", "riskmpc.mapping.occupancy", "riskmpc.mapping.static_points",
                  "riskmpc.planning.risk", "riskmpc.planning.costs.map", "riskmpc.planning.solvers.nlp.parameters",
                  "riskmpc.planning.solvers.nlp.window", "riskmpc.planning.solvers.acados.ocp",
-                 "riskmpc.prediction.cv", "riskmpc.prediction.neighbours", "riskmpc.prediction.neural.inference"):
+                 "riskmpc.prediction.cv", "riskmpc.prediction.neighbours", "riskmpc.prediction.online",
+                 "riskmpc.prediction.neural.inference"):
         mod = importlib.import_module(name)
         for attr, value in vars(mod).items():
             if isinstance(value, CPUDispatcher):

@@ -46,8 +46,8 @@ than the window and gamma adapt (a crowd that forms within a few steps); and cov
 ``level`` (one scale per step fits one quantile of d^2; the 68 % ellipse is right only when d^2 is chi-square
 distributed with 2 degrees of freedom, which pedestrian errors are not, see ``docs/prediction.md``).
 
-Cost per call: O(tracks x horizon x buffered calls) vectorised NumPy, plus O(groups x horizon x window) for the
-window quantiles of the steps that received scores.
+Cost per call: O(tracks x horizon x buffered calls) in two compiled kernels (``_due_scores``, ``_update_groups``),
+plus O(window log window) for each group and step whose window quantile is taken again.
 """
 
 from __future__ import annotations
@@ -58,16 +58,18 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+import numba
 import numpy as np
 
 from riskmpc.config import OnlineCalibrationConfig
+from riskmpc.kernels import frozen
 from riskmpc.prediction.base import Predictor
 from riskmpc.prediction.neural.calibration import chi2_2dof_quantile
 from riskmpc.types import FloatArray, Prediction, Track
 
 _log = logging.getLogger(__name__)
 
-__all__ = ["OnlineCalibratedPredictor", "OnlineCalibration"]
+__all__ = ["OnlineCalibratedPredictor", "OnlineCalibration", "compile_kernels"]
 
 _Q50 = chi2_2dof_quantile(0.5)
 
@@ -166,6 +168,10 @@ class OnlineCalibration:
         self.scored = np.zeros((g, n), dtype=np.int64)
         self.misses = np.zeros((g, n), dtype=np.int64)
         self._fresh = np.zeros((g, n), dtype=np.int64)  # scores since the window's quantile was last taken
+        # the kernels' outputs: d2, s_used, r_used (float) and group, step, column (int) of each score; a window
+        self._out = np.empty((3, slots * capacity * n))
+        self._out_i = np.empty((3, slots * capacity * n), dtype=np.int64)
+        self._scratch = np.empty(self.window)
 
     def _grow(self, capacity: int) -> None:
         """Room for ``capacity`` track columns (existing columns kept)."""
@@ -272,69 +278,24 @@ class OnlineCalibration:
         """Score every buffered prediction of these tracks whose target time is observed now, and update."""
         tol = 1e-3 * self._dt
         self._obs_last[cols] = last
-        due = self._pending & (self._target <= (self._obs_last + tol)[None, :, None])
-        s, c, k = np.nonzero(due)
-        if s.size == 0:
-            return
-        self._pending[s, c, k] = False
         before = [-2 if m > 1 else -1 for m in lengths]  # a one-point track: its only stamp twice
         self._obs_prev[cols] = [tr.times[i] for tr, i in zip(tracks, before, strict=True)]
         self._obs_p1[cols] = [tr.positions[-1] for tr in tracks]
         self._obs_p0[cols] = [tr.positions[i] for tr, i in zip(tracks, before, strict=True)]
-        t_due = self._target[s, c, k]
-        prev = self._obs_prev[c]
-        keep = t_due >= prev - tol
-        if not keep.all():
-            s, c, k, t_due, prev = s[keep], c[keep], k[keep], t_due[keep], prev[keep]
-            if s.size == 0:
-                return
-        span = self._obs_last[c] - prev
-        w = np.minimum(np.maximum((t_due - prev) / np.where(span > 0, span, 1.0), 0.0), 1.0)
-        p0 = self._obs_p0[c]
-        e = p0 + w[:, None] * (self._obs_p1[c] - p0) - self._mean[s, c, k]
-        ic = self._icov[s, c, k]
-        ex, ey = e[:, 0], e[:, 1]
-        d2 = np.maximum(ic[:, 0] * ex * ex + 2.0 * ic[:, 1] * ex * ey + ic[:, 2] * ey * ey, 0.0)
-        self._update(self._group[s, c], k, d2, self._s_used[s, c, k], self._r_used[s, c], c)
-
-    def _update(self, g: np.ndarray, k: np.ndarray, d2: FloatArray, s_used: FloatArray, r_used: FloatArray,
-                c: np.ndarray) -> None:
-        n, w = self._horizon, self.window
-        flat = g * n + k
-        err = d2 > self.q * s_used
-        size = self.max_groups * n
-        count = np.bincount(flat, minlength=size)
-        miss = np.bincount(flat, weights=err, minlength=size)
-        self.scored += count.reshape(self.max_groups, n)
-        self.misses += miss.astype(np.int64).reshape(self.max_groups, n)
-        if self.gamma:
-            self.theta += (self.gamma * (miss - self.alpha * count)).reshape(self.max_groups, n)
-        # the window of scores d^2 / r (the per-track factor divided out) per group and step
-        order = np.argsort(flat, kind="stable")
-        fs = flat[order]
-        starts = np.searchsorted(fs, fs, side="left")
-        rank = np.arange(fs.size) - starts
-        ring = self._ring.reshape(size, w)
-        ptr = self._ptr.reshape(size)
-        ring[fs, (ptr[fs] + rank) % w] = (d2 / r_used)[order]
-        ptr += count
-        fresh = self._fresh.reshape(size)
-        fresh += count
-        have_all = self.scored.reshape(size)
-        # the window's quantile is taken again after window / 4 new scores (every score while it fills)
-        touched = np.flatnonzero((fresh >= max(1, w // 4)) | ((count > 0) & (have_all <= w)))
-        if touched.size == 0:
-            return self._track_update(d2, s_used, r_used, c)
-        fresh[touched] = 0
-        have = np.minimum(have_all[touched], w)
-        ready = have >= self.min_scores
-        base = self.base.reshape(size)
-        for m in np.unique(have[ready]):
-            rows = touched[ready & (have == m)]
-            kth = min(math.ceil((m + 1) * self.level), m) - 1
-            vals = np.partition(ring[rows, :m], kth, axis=1)[:, kth]
-            base[rows] = np.maximum(vals / self.q, 1e-6)
-        self._track_update(d2, s_used, r_used, c)
+        size = self._pending.size
+        if self._out.shape[1] < size:
+            self._out = np.empty((3, size))
+            self._out_i = np.empty((3, size), dtype=np.int64)
+        out, out_i = self._out, self._out_i
+        m = _due_scores(self._pending, self._target, self._obs_last, self._obs_prev, self._obs_p0, self._obs_p1,
+                        self._mean, self._icov, self._s_used, self._r_used, self._group, tol, out, out_i)
+        if m == 0:
+            return
+        d2, s_used, r_used = out[0, :m], out[1, :m], out[2, :m]
+        _update_groups(out_i[0, :m], out_i[1, :m], d2, s_used, r_used, self._horizon, self.q, self.gamma,
+                       self.alpha, self.level, self.min_scores, self.theta, self.base, self._ring, self._ptr,
+                       self.scored, self.misses, self._fresh, self._scratch)
+        self._track_update(d2, s_used, r_used, out_i[2, :m])
 
     def _track_update(self, d2: FloatArray, s_used: FloatArray, r_used: FloatArray, c: np.ndarray) -> None:
         """The per-track factors' exponential averages (when ``track_weight`` > 0)."""
@@ -358,33 +319,151 @@ class OnlineCalibration:
             groups[i] = g
         if self.track_weight:
             r = np.exp(np.minimum(np.maximum(self._log_r[cols], -self.track_clip), self.track_clip))
-            scale = (np.exp(self.theta) * self.base)[groups] * r[:, None]  # (J, N)
         else:
             r = np.ones(cols.size)
-            scale = (np.exp(self.theta) * self.base)[groups]
-        cov = np.asarray(prediction.cov)
-        a, b, d = cov[..., 0, 0], 0.5 * (cov[..., 0, 1] + cov[..., 1, 0]), cov[..., 1, 1]
-        det = a * d - b * b
         slot = self._calls % self._slots
         self._calls += 1
-        self._pending[slot] = False
-        self._mean[slot, cols] = prediction.mean
-        ic = self._icov[slot]
-        ic[cols, :, 0] = d / det
-        ic[cols, :, 1] = -b / det
-        ic[cols, :, 2] = a / det
-        self._s_used[slot, cols] = scale
-        self._r_used[slot, cols] = r
-        self._group[slot, cols] = groups
-        self._target[slot, cols] = made[:, None] + self._dt * np.arange(1, self._horizon + 1)
-        self._pending[slot, cols] = det > 0
+        scaled = np.empty(np.shape(prediction.cov))
+        _issue_rows(slot, cols, groups, np.exp(self.theta) * self.base, r, frozen(prediction.mean),
+                    frozen(prediction.cov), np.ascontiguousarray(made, dtype=np.float64), self._dt, self._mean,
+                    self._icov, self._s_used, self._r_used, self._group, self._target, self._pending, scaled)
         # the prediction with the scaled covariances: a copy of the validated one (finite, positive definite times
         # positive finite scales), without Prediction's checks and copies again (~1/4 of this call's time)
         out = copy.copy(prediction)
-        scaled = cov * scale[:, :, None, None]
         scaled.setflags(write=False)
         object.__setattr__(out, "cov", scaled)
         return out
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _issue_rows(slot: int, cols: np.ndarray, groups: np.ndarray, table: np.ndarray, r: np.ndarray,
+                mean_in: np.ndarray, cov_in: np.ndarray, made: np.ndarray, dt: float, mean: np.ndarray,
+                icov: np.ndarray, s_used: np.ndarray, r_used: np.ndarray, group: np.ndarray, target: np.ndarray,
+                pending: np.ndarray, scaled: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Step 3 of the module docstring for one call, into ring slot ``slot``: row j's covariances times
+    s_{j,i} = table[groups[j], i] r[j] into ``scaled``, and its raw mean, inverse covariance (of the symmetric
+    part), scale, track factor, group and target times (made[j] + (i + 1) dt) into the buffers, pending where
+    the covariance is positive definite; the slot's other columns are no longer pending."""
+    pending[slot] = False
+    for j in range(cols.size):
+        c, g = cols[j], groups[j]
+        r_used[slot, c] = r[j]
+        group[slot, c] = g
+        for i in range(mean_in.shape[1]):
+            a, d = cov_in[j, i, 0, 0], cov_in[j, i, 1, 1]
+            b = 0.5 * (cov_in[j, i, 0, 1] + cov_in[j, i, 1, 0])
+            det = a * d - b * b
+            sc = table[g, i] * r[j]
+            mean[slot, c, i, 0] = mean_in[j, i, 0]
+            mean[slot, c, i, 1] = mean_in[j, i, 1]
+            icov[slot, c, i, 0] = d / det
+            icov[slot, c, i, 1] = -b / det
+            icov[slot, c, i, 2] = a / det
+            s_used[slot, c, i] = sc
+            target[slot, c, i] = made[j] + dt * (i + 1)
+            pending[slot, c, i] = det > 0
+            for u in range(2):
+                for v in range(2):
+                    scaled[j, i, u, v] = cov_in[j, i, u, v] * sc
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _due_scores(pending: np.ndarray, target: np.ndarray, obs_last: np.ndarray, obs_prev: np.ndarray,
+                p0: np.ndarray, p1: np.ndarray, mean: np.ndarray, icov: np.ndarray, s_used: np.ndarray,
+                r_used: np.ndarray, group: np.ndarray, tol: float, out: np.ndarray,
+                out_i: np.ndarray) -> int:  # pragma: no cover - compiled
+    """Step 1 of the module docstring: every pending prediction (slot s, column c, step k) whose target time is
+    observed (target <= obs_last[c] + tol) is taken off ``pending``; unless older than the second-to-last stamp
+    it is scored, d^2 = e^T Sigma^-1 e with e the position interpolated between the last two stamps minus the
+    mean. Writes d^2, the scale and track factor it was issued with into out[0..2, :m] and its group, step and
+    column into out_i[0..2, :m] (in the order s, c, k); returns m."""
+    slots, cap, n = pending.shape
+    m = 0
+    for s in range(slots):
+        for c in range(cap):
+            lim = obs_last[c] + tol
+            for k in range(n):
+                if not pending[s, c, k] or not target[s, c, k] <= lim:
+                    continue
+                pending[s, c, k] = False
+                t, prev = target[s, c, k], obs_prev[c]
+                if not t >= prev - tol:
+                    continue
+                span = obs_last[c] - prev
+                w = min(max((t - prev) / (span if span > 0 else 1.0), 0.0), 1.0)
+                ex = p0[c, 0] + w * (p1[c, 0] - p0[c, 0]) - mean[s, c, k, 0]
+                ey = p0[c, 1] + w * (p1[c, 1] - p0[c, 1]) - mean[s, c, k, 1]
+                d2 = icov[s, c, k, 0] * ex * ex + 2.0 * icov[s, c, k, 1] * ex * ey + icov[s, c, k, 2] * ey * ey
+                out[0, m] = max(d2, 0.0)
+                out[1, m] = s_used[s, c, k]
+                out[2, m] = r_used[s, c]
+                out_i[0, m] = group[s, c]
+                out_i[1, m] = k
+                out_i[2, m] = c
+                m += 1
+    return m
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _update_groups(g: np.ndarray, k: np.ndarray, d2: np.ndarray, s_used: np.ndarray, r_used: np.ndarray,
+                   n: int, q: float, gamma: float, alpha: float, level: float, min_scores: int,
+                   theta: np.ndarray, base: np.ndarray, ring: np.ndarray, ptr: np.ndarray, scored: np.ndarray,
+                   misses: np.ndarray, fresh: np.ndarray, scratch: np.ndarray) -> None:  # pragma: no cover
+    """Step 2 of the module docstring for the scores of one call (group g, step k, d^2, issued scale s_used and
+    track factor r_used): counts and misses (d^2 > q s_used) per group and step, the ACI update of theta, the
+    scores d^2 / r into each group and step's ring of ``window`` (in the order given), and the base scale, the
+    ``ceil((m + 1) level)``-th smallest of the m <= window scores over q, taken again for a group and step after
+    window / 4 new scores (every score while its window fills) once it holds ``min_scores``."""
+    groups = theta.shape[0]
+    w = ring.shape[2]
+    size = groups * n
+    count = np.zeros(size, dtype=np.int64)
+    miss = np.zeros(size, dtype=np.int64)
+    ring_f = ring.reshape(size, w)
+    ptr_f, fresh_f = ptr.reshape(size), fresh.reshape(size)
+    for i in range(d2.size):
+        f = g[i] * n + k[i]
+        if d2[i] > q * s_used[i]:
+            miss[f] += 1
+        ring_f[f, (ptr_f[f] + count[f]) % w] = d2[i] / r_used[i]
+        count[f] += 1
+    every = max(1, w // 4)
+    for f in range(size):
+        gi, ki = f // n, f % n
+        c = count[f]
+        scored[gi, ki] += c
+        misses[gi, ki] += miss[f]
+        if gamma:
+            theta[gi, ki] += gamma * (miss[f] - alpha * c)
+        ptr_f[f] += c
+        fresh_f[f] += c
+        have_all = scored[gi, ki]
+        if not (fresh_f[f] >= every or (c > 0 and have_all <= w)):
+            continue
+        fresh_f[f] = 0
+        have = min(have_all, w)
+        if have < min_scores:
+            continue
+        kth = min(math.ceil((have + 1) * level), have) - 1
+        vals = scratch[:have]
+        vals[:] = ring_f[f, :have]
+        vals.sort()
+        base[gi, ki] = max(vals[kth] / q, 1e-6)
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the layer's kernels on the argument types of a planning loop, through
+    a short stream of one track (``riskmpc.kernels``): once per process, when the first calibrated predictor is
+    built, so that no planning step waits for the compiler."""
+    if _due_scores.signatures and _update_groups.signatures and _issue_rows.signatures:
+        return
+    layer = OnlineCalibration(level=0.9, window=4, min_scores=1)
+    eye = np.tile(np.eye(2), (1, 2, 1, 1))
+    for t in (0.1, 0.2, 0.3, 0.4):
+        track = Track(id=0, times=np.array([t - 0.1, t]), positions=np.array([[0.0, 0.0], [0.1, 0.0]]))
+        pred = Prediction(mean=np.array([[[0.2, 0.0], [0.3, 0.0]]]), cov=eye * 0.01, ids=(0,), radii=np.ones(1),
+                          dt=0.1, sources=("cv",))
+        layer.calibrate([track], pred, now=t)
 
 
 class OnlineCalibratedPredictor:
@@ -399,6 +478,7 @@ class OnlineCalibratedPredictor:
         self.predictor = predictor
         self.calibration = calibration if calibration is not None else OnlineCalibration()
         self.name = predictor.name
+        compile_kernels()
 
     def predict(self, tracks: Sequence[Track], horizon: int, dt: float, now: float | None = None) -> Prediction:
         """The wrapped predictor's prediction with its covariances rescaled (see ``OnlineCalibration``)."""
