@@ -89,6 +89,42 @@ def test_aci_identity_and_long_run_bound(seed: int, gamma: float, window: int, t
     np.testing.assert_array_less(np.abs(misses / scored - 0.1), np.abs(theta) / (gamma * scored) + 1e-9)
 
 
+def test_heavy_tailed_errors_get_both_levels_from_scales_at() -> None:
+    """Student-t-like errors (heavier-tailed than the Gaussian the predictor claims): one Gaussian scale cannot
+    fit both levels (the issued covariance's 68 % ellipse covers far more than 68 %), but the 68 % ellipse of
+    ``scales_at(0.68)`` covers 68 % while the issued one keeps 95 %; before any score the scales are 1."""
+    layer = OnlineCalibration(level=0.95, window=400)
+    rng = np.random.default_rng(11)
+    horizon, tracks, steps = 2, 12, 700
+    path = np.cumsum(rng.normal(0.0, 0.5, (steps + horizon + 1, tracks, 2)), axis=0)
+    hits68, hits95, hits_issued68 = [], [], []
+    for t in range(steps):
+        trks = [Track(id=j, times=np.arange(max(0, t - 3), t + 1, dtype=float),
+                      positions=path[max(0, t - 3):t + 1, j]) for j in range(tracks)]
+        noise = rng.normal(0.0, 0.3, (tracks, horizon, 2)) / np.sqrt(rng.chisquare(3, (tracks, 1, 1)) / 3)
+        mean = path[t + 1:t + 1 + horizon].swapaxes(0, 1) + noise
+        raw = np.broadcast_to(np.eye(2) * 0.3**2, (tracks, horizon, 2, 2))
+        pred = Prediction(mean=mean, cov=raw, ids=tuple(range(tracks)), radii=np.full(tracks, 0.3), dt=1.0,
+                          sources=("fake",) * tracks)
+        if t == 0:
+            assert layer.scales_at(0.68).shape == (0, 0)  # no call yet
+        out = layer.calibrate(trks, pred, now=float(t))
+        s68 = layer.scales_at(0.68)
+        if t == 0:  # nothing scored yet
+            np.testing.assert_array_equal(s68, np.ones((tracks, horizon)))
+        issued = np.asarray(out.cov)[..., 0, 0] / 0.3**2
+        if t > 150:
+            e2 = ((path[t + 1:t + 1 + horizon].swapaxes(0, 1) - mean) ** 2).sum(-1) / 0.3**2
+            hits68.append(e2 <= Q68 * s68)
+            hits95.append(e2 <= Q95 * issued)
+            hits_issued68.append(e2 <= Q68 * issued)
+    assert 0.66 <= np.mean(hits68) <= 0.70
+    assert 0.94 <= np.mean(hits95) <= 0.96
+    assert np.mean(hits_issued68) > 0.76  # the Gaussian's 68 % ellipse at the 95 % scale: far too wide
+    with pytest.raises(ValueError, match="level must lie in"):
+        layer.scales_at(1.0)
+
+
 def test_exchangeable_scores_cover_within_the_aci_bound() -> None:
     """Exchangeable (i.i.d.) heavy-tailed scores: the long-run miscoverage of the issued ellipses is within the
     ACI bound of alpha, and close to it."""

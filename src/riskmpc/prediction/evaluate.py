@@ -20,7 +20,11 @@ By default (``online=True``) both predictors are evaluated as a planner with ``o
 them: through the online calibration of ``riskmpc.prediction.online`` (default parameters, the 95 % level), fed every
 time step of each recording in time order with every pedestrian in view, starting afresh on each recording from
 the predictor's own covariances; a prediction is scored by the layer only once its true positions have been
-observed, so no evaluated ellipse has seen its own future. ``model.uncalibrated`` and ``cv.uncalibrated`` then
+observed, so no evaluated ellipse has seen its own future. The 95 % coverage is then that of the issued
+(Gaussian) covariances, the chance constraint's; the 68 % one that of the calibrated prediction's 68 % ellipse,
+the raw covariance times the layer's split-conformal scale at 68 % (``OnlineCalibration.scales_at``: the same
+windows of scores at another quantile, as pedestrians' errors are heavier-tailed than a Gaussian's, so no single
+scale fits both levels). ``model.uncalibrated`` and ``cv.uncalibrated`` then
 hold the raw predictor's NLL and coverages on the same samples, and ``online_scales`` the layer's scales at the
 end of the last recording. ``online=False`` evaluates the raw predictors alone.
 
@@ -93,12 +97,16 @@ class _Accumulator:
         self.q68 = chi2_2dof_quantile(0.68)
         self.q95 = chi2_2dof_quantile(0.95)
 
-    def add(self, mean: FloatArray, cov: FloatArray, target: FloatArray, sources: Sequence[str]) -> None:
+    def add(self, mean: FloatArray, cov: FloatArray, target: FloatArray, sources: Sequence[str],
+            cov68: FloatArray | None = None) -> None:
+        """One batch of rows; ``cov68``: the covariances whose 68 % ellipse is the prediction's, when it is not
+        ``cov``'s (an online-calibrated prediction, ``OnlineCalibration.scales_at``)."""
         self.n += mean.shape[0]
         self.err += np.linalg.norm(mean - target, axis=-1).sum(axis=0)
         d2 = mahalanobis_sq(mean, cov, target)
         self.nll += gaussian_nll_np(mean, cov, target).sum(axis=0)
-        self.in68 += (d2 <= self.q68).sum(axis=0)
+        d2_68 = d2 if cov68 is None else mahalanobis_sq(mean, cov68, target)
+        self.in68 += (d2_68 <= self.q68).sum(axis=0)
         self.in95 += (d2 <= self.q95).sum(axis=0)
         self.fallbacks += sum(1 for s in sources if s == "cv-fallback")
 
@@ -296,9 +304,10 @@ def _evaluate_online(predictor: Predictor, base: Predictor, tables: list[Any], r
             cal = layer.calibrate(tracks, out)
             if rows is not None and target is not None:
                 mean, cov, sources = _rows(cal, rows)
-                acc.add(mean, cov, target, sources)
-                mean, cov, sources = _rows(out, rows)
-                raw.add(mean, cov, target, sources)
+                raw_cov = np.asarray(out.cov)[rows]
+                acc.add(mean, cov, target, sources,
+                        cov68=raw_cov * layer.scales_at(0.68)[rows][:, :, None, None])
+                raw.add(mean, raw_cov, target, sources)
         if scored is not None and target is not None:
             last_err += _last_velocity_errors(tab, k, scored, target, obs, pred)
             n += scored.size

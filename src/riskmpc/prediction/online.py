@@ -139,6 +139,8 @@ class OnlineCalibration:
         self._free: list[int] = []
         self._last_now = -math.inf
         self._calls = 0
+        self._last_groups: np.ndarray | None = None  # the latest call's rows: their groups and track factors
+        self._last_r: FloatArray | None = None
         #: scores received per group and step (G, N)
         self.scored = np.zeros((0, 0), dtype=np.int64)
         self._alloc(0, 0)
@@ -200,6 +202,31 @@ class OnlineCalibration:
             out[source + ("/young" if young else "")] = [float(v) for v in np.exp(self.theta[g]) * self.base[g]]
         return out
 
+    def scales_at(self, level: float) -> FloatArray:
+        """The scales (J, N) of the latest call's rows for an ellipse at another ``level`` than the layer's: row
+        j's raw covariance times them gives the ``level`` ellipse of the calibrated prediction. Per group and
+        step it is the split-conformal quantile at ``level`` of the same window of scores, over the chi-square
+        quantile (1 until ``min_scores`` scores arrived), times the row's track factor; no ACI correction,
+        which tracks the layer's own level only. The issued covariance is Gaussian; these scales describe the
+        radial profile of the errors the layer has seen (heavier-tailed than the Gaussian's: for pedestrians
+        the 68 % ellipse is smaller than the issued covariance's, see ``docs/prediction.md``)."""
+        if not (isinstance(level, int | float) and 0.0 < level < 1.0):
+            raise ValueError(f"level must lie in (0, 1), got {level!r}")
+        groups, r = self._last_groups, self._last_r
+        if groups is None or r is None:
+            return np.ones((0, self._horizon))
+        q = chi2_2dof_quantile(float(level))
+        n, w = self._horizon, self.window
+        table = np.ones((self.max_groups, n))
+        for g in np.unique(groups):
+            have = np.minimum(self.scored[g], w)
+            for m in np.unique(have[have >= self.min_scores]):
+                steps = np.flatnonzero(have == m)
+                kth = min(math.ceil((m + 1) * level), m) - 1
+                vals = np.partition(self._ring[g, steps, :m], kth, axis=1)[:, kth]
+                table[g, steps] = np.maximum(vals / q, 1e-6)
+        return np.asarray(table[groups] * r[:, None])
+
     def miscoverage(self) -> dict[str, list[float]]:
         """The fraction of scored predictions outside their issued ellipse, per horizon step, by group."""
         out = {}
@@ -236,6 +263,7 @@ class OnlineCalibration:
         self._last_now = t_now
         cols = self._columns(tracks, lengths)
         if j == 0:
+            self._last_groups, self._last_r = np.zeros(0, dtype=np.int64), np.ones(0)
             return prediction
         self._score(tracks, lengths, cols, last)
         return self._issue(lengths, prediction, cols, last if now is None else np.full(j, t_now))
@@ -321,6 +349,7 @@ class OnlineCalibration:
             r = np.exp(np.minimum(np.maximum(self._log_r[cols], -self.track_clip), self.track_clip))
         else:
             r = np.ones(cols.size)
+        self._last_groups, self._last_r = groups, r
         slot = self._calls % self._slots
         self._calls += 1
         scaled = np.empty(np.shape(prediction.cov))
