@@ -42,9 +42,10 @@ long-run miscoverage of the issued ellipses converges to alpha at rate (2 B + 2 
 sequence of positions, exchangeable or not, adversarial included. What it does not give: coverage conditional
 on a step, a track or a situation (a pedestrian who turns is missed more often than one who walks straight);
 coverage before the T above is large (a short scene, a group's first scores); coverage under a change faster
-than the window and gamma adapt (a crowd that forms within a few steps); and coverage at any level other than
-``level`` (one scale per step fits one quantile of d^2; the 68 % ellipse is right only when d^2 is chi-square
-distributed with 2 degrees of freedom, which pedestrian errors are not, see ``docs/prediction.md``).
+than the window and gamma adapt (a crowd that forms within a few steps); and coverage of the issued covariance at
+any level other than ``level`` (one scale per step fits one quantile of d^2; its 68 % ellipse is right only when
+d^2 is chi-square distributed with 2 degrees of freedom, which pedestrian errors are not). ``scales_at(level)``
+gives the ellipse of another level from the same windows (split-conformal, no ACI), see ``docs/prediction.md``.
 
 Cost per call: O(tracks x horizon x buffered calls) in two compiled kernels (``_due_scores``, ``_update_groups``),
 plus O(window log window) for each group and step whose window quantile is taken again.
