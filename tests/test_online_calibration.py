@@ -242,8 +242,9 @@ def _observation(t: float, n: int = 3) -> Observation:
                        tracks=tracks)
 
 
-def test_planner_calibrates_by_default_and_resets_the_layer() -> None:
-    cfg = PlannerConfig()  # on by default
+def test_planner_calibrates_when_enabled_and_resets_the_layer() -> None:
+    assert not isinstance(Planner(PlannerConfig()).predictor, OnlineCalibratedPredictor)  # off by default
+    cfg = PlannerConfig.model_validate({"predictor": {"online_calibration": {"enabled": True}}})
     planner = Planner(cfg)
     assert isinstance(planner.predictor, OnlineCalibratedPredictor) and planner.predictor.name == "cv"
     assert isinstance(planner.predictor.predictor, ConstantVelocityPredictor)

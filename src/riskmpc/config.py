@@ -255,11 +255,10 @@ SolverConfig = Annotated[
 
 
 class OnlineCalibrationConfig(FrozenModel):
-    """Online conformal calibration of the predicted covariances (``riskmpc.prediction.online``), on by default:
-    the planner rescales each horizon step's covariance from the errors of its own earlier predictions
-    (``riskmpc predict-eval`` evaluates with it too). The paper scenario pins it off."""
+    """Online conformal calibration of the predicted covariances (``riskmpc.prediction.online``). Off by
+    default in the planner until its closed-loop benchmark is in (``riskmpc predict-eval`` evaluates with it)."""
 
-    enabled: bool = True
+    enabled: bool = False
     level: Annotated[float, Field(gt=0, lt=1)] | None = None  # calibrated ellipse; None: 1 - risk.chance_epsilon
     gamma: NonNegFloat = 0.005  # ACI step per score (log units)
     window: Annotated[int, Field(ge=1)] = 200  # scores per group and step in the sliding-window quantile

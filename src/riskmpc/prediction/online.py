@@ -5,7 +5,7 @@ ellipses of a model calibrated offline may cover far less than 95 % of the true 
 constraint (30) that trusts them is then no safety constraint. ``OnlineCalibration`` rescales each horizon
 step's covariance from the errors the planner observes as time passes, whatever predictor made them
 (``OnlineCalibratedPredictor`` wraps any ``Predictor``; ``make_predictor`` does so when
-``predictor.online_calibration.enabled``, the default).
+``predictor.online_calibration.enabled``; off by default until its closed-loop benchmark is in).
 
 Per planning step (one call of ``calibrate``):
 
