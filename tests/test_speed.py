@@ -649,3 +649,21 @@ def test_time_budget_model_ignores_one_stall_but_not_a_slowdown():
     solved(0.004, 20, 0.400)  # a setup stall alone neither
     solved(0.004, 20, 0.001)
     assert limit == 100
+
+
+def test_bench_speed_times_a_predictor_calibrated_online_in_the_same_run():
+    """``cv+online`` is the constant-velocity predictor through the online calibration whatever the profile
+    says (the library's default planner leaves it off): both cases run, are labelled apart, and the summary
+    gives the calibrated one's cost over plain CV; a name with another suffix is refused."""
+    from riskmpc.bench.speed import bench_speed, speed_scenario
+
+    on = speed_scenario(2, steps=3, solver="lattice", predictor="cv+online", profile="default")
+    off = speed_scenario(2, steps=3, solver="lattice", predictor="cv", profile="default")
+    assert on.planner.predictor.online_calibration.enabled
+    assert on.planner.predictor.type == off.planner.predictor.type == "cv"
+    with pytest.raises(ValueError, match="optionally with '\\+online'"):
+        speed_scenario(2, steps=3, predictor="cv+fast")
+    result = bench_speed([2], ["lattice"], ["cv", "cv+online"], steps=4, do_mpc=False, profile="default")
+    assert [c["predictor"] for c in result["cases"]] == ["cv", "cv+online"]
+    cost = result["summary"]["predictor_cost"]
+    assert [(c["predictor"], c["obstacles"]) for c in cost] == [("cv+online", 2)]

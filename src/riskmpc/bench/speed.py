@@ -26,8 +26,10 @@ in ``benchmarks/README.md``); its time is
 ``make_step`` does). The first planning call of a case
 (building, and possibly compiling, the solver) is excluded from the percentiles and reported as
 ``build_ms``. The table ends with what the cases say together (``summarize``: growth of the total with the
-obstacle count, the cost of a predictor over constant velocity, in the JSON as ``summary``). Speed is measured
-here only; no unit test asserts on it.
+obstacle count, the cost of a predictor over constant velocity, in the JSON as ``summary``). A predictor
+named with ``+online`` (``cv+online``, ``neural+online``) runs calibrated online (``riskmpc.prediction.online``)
+whatever the profile says, so one run gives the layer's cost. Speed is measured here only; no unit test asserts
+on it.
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ __all__ = [
 PARTS = ("total_ms", "predict_ms", "map_ms", "solve_ms")
 SOLVE_PARTS = ("parameters_ms", "library_ms")  # of solve_ms: the NLP parameters, the solver library's call
 PROFILES = ("paper", "benchmark", "default")
+ONLINE = "online"  # the predictor-name suffix of a case calibrated online ("cv+online", "neural+online")
 
 
 def limit_threads(threads: int) -> dict[str, Any]:
@@ -127,7 +130,12 @@ def speed_scenario(
             "velocity": [float(speed * math.cos(phi)), float(speed * math.sin(phi))],
             "radius": 0.3, "noise_std": 0.02,
         })
-    predictor_over: dict[str, Any] = {"type": predictor}
+    kind, _, variant = predictor.partition("+")
+    if variant not in ("", ONLINE):
+        raise ValueError(f"predictor must be a predictor name, optionally with '+{ONLINE}', got {predictor!r}")
+    predictor_over: dict[str, Any] = {"type": kind}
+    if variant == ONLINE:  # calibrated online (riskmpc.prediction.online) whatever the profile says
+        predictor_over["online_calibration"] = {"enabled": True}
     if model is not None:
         predictor_over["model"] = model
     overrides: dict[str, Any] = {
@@ -252,7 +260,8 @@ def run_case(
     case: dict[str, Any] = {
         "obstacles": len(cfg.world.moving_obstacles),
         "solver": cfg.planner.solver.type,
-        "predictor": cfg.planner.predictor.type,
+        "predictor": cfg.planner.predictor.type + (f"+{ONLINE}" if cfg.planner.predictor.online_calibration.enabled
+                                                   and cfg.planner.predictor.type != "none" else ""),
         "steps": cfg.steps,
         "influence_distance": cfg.planner.risk.influence_distance,
         "max_solve_ms": cfg.planner.solver.max_solve_ms,
@@ -543,7 +552,7 @@ def add_bench_speed_parser(subparsers: Any) -> argparse.ArgumentParser:
     from riskmpc.prediction.registry import PREDICTORS
 
     solvers = list(SOLVER_TYPES)
-    predictors = list(PREDICTORS)
+    predictors = list(PREDICTORS) + [f"{p}+{ONLINE}" for p in PREDICTORS if p != "none"]
     p = subparsers.add_parser(
         "bench-speed", help="time each part of a planning step (prediction, map, solve) against do-mpc"
     )
