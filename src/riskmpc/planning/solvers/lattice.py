@@ -188,7 +188,7 @@ class LatticeSolver(NothingToCompile):
         self.interp[np.arange(self.n), lo] += 1.0 - frac
         self.interp[np.arange(self.n), hi] += frac
         self._round_s = 0.0  # the duration of the latest MPPI round (s): whether the next one fits the deadline
-        self._round_ms_seen = 0.0  # the latest round as measured (s), for the record: _round_s decays when skipped
+        self._round_seen_s = 0.0  # the latest round as measured (s), for the record: _round_s decays when skipped
 
     def _score(self, u: FloatArray, data: ProblemData, table: MapRiskTable | None) -> tuple[FloatArray, FloatArray]:
         """Project and roll out u (B, N, 2) in place; its states (B, N+1, 5) and costs (B,) (inf if not finite)."""
@@ -256,8 +256,8 @@ class LatticeSolver(NothingToCompile):
             if mc[0] < best_j:
                 best_u, best_x, best_j, how = mean_u[0].copy(), mx[0].copy(), float(mc[0]), "mppi mean"
             nominal = best_u
-            round_s = self._round_s = self._round_ms_seen = time.perf_counter() - t_round
+            round_s = self._round_s = self._round_seen_s = time.perf_counter() - t_round
         return rollout_output(best_x, best_u, best_j, scored, cfg, t0=t0, message=how, iterations=iters,
                               time_limited=time_limited,
                               extra={"rollout": True, "candidates": len(u) + iters * (o.samples + 1),
-                                     "lattice_ms": lattice_ms, "round_ms": self._round_ms_seen * 1e3})
+                                     "lattice_ms": lattice_ms, "round_ms": self._round_seen_s * 1e3})
