@@ -125,6 +125,25 @@ def test_heavy_tailed_errors_get_both_levels_from_scales_at() -> None:
         layer.scales_at(1.0)
 
 
+def test_widen_only_never_narrows_and_still_widens() -> None:
+    """``widen_only``: predictions 2x too wide (std) keep their own covariances (scale 1, coverage above the
+    level) instead of being narrowed to it; predictions 3x too narrow are widened to the level as without it;
+    the setting comes through the configuration and a non-boolean is refused."""
+    wide = OnlineCalibration(level=0.95, widen_only=True)
+    two_sided = OnlineCalibration(level=0.95)
+    d2w, _ = _stream(wide, np.random.default_rng(4), 300, 6, 2, true_std=0.5, pred_std=1.0)
+    d2t, _ = _stream(two_sided, np.random.default_rng(4), 300, 6, 2, true_std=0.5, pred_std=1.0)
+    assert min(min(v) for v in wide.scales().values()) < 1.0  # the group scale it would have issued
+    assert np.mean(d2w[50:] <= Q95) > 0.99 and 0.93 <= np.mean(d2t[50:] <= Q95) <= 0.97
+    narrow = OnlineCalibration(level=0.95, widen_only=True)
+    d2n, _ = _stream(narrow, np.random.default_rng(5), 300, 6, 2, true_std=1.5, pred_std=0.5)
+    assert 0.93 <= np.mean(d2n[50:] <= Q95) <= 0.97
+    cfg = PlannerConfig.model_validate({"predictor": {"online_calibration": {"enabled": True, "widen_only": True}}})
+    assert make_predictor(cfg).calibration.widen_only is True
+    with pytest.raises(ValueError, match="widen_only must be true or false"):
+        OnlineCalibration(widen_only="yes")  # type: ignore[arg-type]
+
+
 def test_exchangeable_scores_cover_within_the_aci_bound() -> None:
     """Exchangeable (i.i.d.) heavy-tailed scores: the long-run miscoverage of the issued ellipses is within the
     ACI bound of alpha, and close to it."""

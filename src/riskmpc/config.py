@@ -265,6 +265,7 @@ class OnlineCalibrationConfig(FrozenModel):
     min_scores: Annotated[int, Field(ge=1)] = 10  # before: the predictor's own covariance
     track_weight: Annotated[float, Field(ge=0, le=1)] = 0.0  # per-track factor's weight per score (0: off)
     young_points: Annotated[int, Field(ge=1)] = 8  # tracks with fewer observations form their own group
+    widen_only: bool = False  # issue max(scale, 1): never narrower than the predictor's own ellipses
 
 
 class PredictorConfig(FrozenModel):

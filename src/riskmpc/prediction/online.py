@@ -84,7 +84,9 @@ class OnlineCalibration:
     1 - epsilon); gamma: ACI step (log units per score, 0 = no correction); window: scores per group and step
     kept for the base scale; min_scores: scores before the window's quantile replaces the predictor's own scale;
     track_weight: weight of a new score in the per-track factor (0 = no per-track factor); track_clip: bound of
-    |log r|; young_points: a track with fewer observations forms its own group; max_groups: groups kept."""
+    |log r|; young_points: a track with fewer observations forms its own group; max_groups: groups kept;
+    widen_only: issue max(s, 1), never narrowing the predictor's own ellipses (the coverage of the issued
+    ellipses is then at least ``level`` in the long run, the ACI bound one-sided)."""
 
     def __init__(
         self,
@@ -96,6 +98,7 @@ class OnlineCalibration:
         track_clip: float = 2.0,
         young_points: int = 8,
         max_groups: int = 8,
+        widen_only: bool = False,
     ) -> None:
         if not (isinstance(level, int | float) and 0.0 < level < 1.0):
             raise ValueError(f"online_calibration.level must lie in (0, 1), got {level!r}")
@@ -119,6 +122,9 @@ class OnlineCalibration:
         self.track_clip = float(track_clip)
         self.young_points = int(young_points)
         self.max_groups = int(max_groups)
+        if not isinstance(widen_only, bool | np.bool_):
+            raise ValueError(f"online_calibration.widen_only must be true or false, got {widen_only!r}")
+        self.widen_only = bool(widen_only)
         self._horizon = 0
         self._dt = 0.0
         self.reset()
@@ -128,7 +134,7 @@ class OnlineCalibration:
         """The layer of ``predictor.online_calibration`` (``cfg``), at ``cfg.level`` or else ``default_level``."""
         return cls(level=cfg.level if cfg.level is not None else default_level, gamma=cfg.gamma,
                    window=cfg.window, min_scores=cfg.min_scores, track_weight=cfg.track_weight,
-                   young_points=cfg.young_points)
+                   young_points=cfg.young_points, widen_only=cfg.widen_only)
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -355,8 +361,9 @@ class OnlineCalibration:
         self._calls += 1
         scaled = np.empty(np.shape(prediction.cov))
         _issue_rows(slot, cols, groups, np.exp(self.theta) * self.base, r, frozen(prediction.mean),
-                    frozen(prediction.cov), np.ascontiguousarray(made, dtype=np.float64), self._dt, self._mean,
-                    self._icov, self._s_used, self._r_used, self._group, self._target, self._pending, scaled)
+                    frozen(prediction.cov), np.ascontiguousarray(made, dtype=np.float64), self._dt,
+                    1.0 if self.widen_only else 0.0, self._mean, self._icov, self._s_used, self._r_used,
+                    self._group, self._target, self._pending, scaled)
         # the prediction with the scaled covariances: a copy of the validated one (finite, positive definite times
         # positive finite scales), without Prediction's checks and copies again (~1/4 of this call's time)
         out = copy.copy(prediction)
@@ -367,13 +374,13 @@ class OnlineCalibration:
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _issue_rows(slot: int, cols: np.ndarray, groups: np.ndarray, table: np.ndarray, r: np.ndarray,
-                mean_in: np.ndarray, cov_in: np.ndarray, made: np.ndarray, dt: float, mean: np.ndarray,
-                icov: np.ndarray, s_used: np.ndarray, r_used: np.ndarray, group: np.ndarray, target: np.ndarray,
-                pending: np.ndarray, scaled: np.ndarray) -> None:  # pragma: no cover - compiled
+                mean_in: np.ndarray, cov_in: np.ndarray, made: np.ndarray, dt: float, floor: float,
+                mean: np.ndarray, icov: np.ndarray, s_used: np.ndarray, r_used: np.ndarray, group: np.ndarray,
+                target: np.ndarray, pending: np.ndarray, scaled: np.ndarray) -> None:  # pragma: no cover
     """Step 3 of the module docstring for one call, into ring slot ``slot``: row j's covariances times
-    s_{j,i} = table[groups[j], i] r[j] into ``scaled``, and its raw mean, inverse covariance (of the symmetric
-    part), scale, track factor, group and target times (made[j] + (i + 1) dt) into the buffers, pending where
-    the covariance is positive definite; the slot's other columns are no longer pending."""
+    s_{j,i} = max(table[groups[j], i] r[j], floor) into ``scaled``, and its raw mean, inverse covariance (of
+    the symmetric part), scale, track factor, group and target times (made[j] + (i + 1) dt) into the buffers,
+    pending where the covariance is positive definite; the slot's other columns are no longer pending."""
     pending[slot] = False
     for j in range(cols.size):
         c, g = cols[j], groups[j]
@@ -383,7 +390,7 @@ def _issue_rows(slot: int, cols: np.ndarray, groups: np.ndarray, table: np.ndarr
             a, d = cov_in[j, i, 0, 0], cov_in[j, i, 1, 1]
             b = 0.5 * (cov_in[j, i, 0, 1] + cov_in[j, i, 1, 0])
             det = a * d - b * b
-            sc = table[g, i] * r[j]
+            sc = max(table[g, i] * r[j], floor)
             mean[slot, c, i, 0] = mean_in[j, i, 0]
             mean[slot, c, i, 1] = mean_in[j, i, 1]
             icov[slot, c, i, 0] = d / det
