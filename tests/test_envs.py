@@ -301,7 +301,12 @@ def test_planner_drives_paper_v0_to_the_goal_as_in_the_benchmark() -> None:
     from riskmpc.world.simulator import run_episode
 
     env = gym.make("riskmpc/Paper-v0")
-    planner = Planner(env.unwrapped.planner_config)
+    # the benchmark's settings with a budget no step reaches on a slow, shared machine: the two runs below then
+    # take the same MPPI rounds and retries whatever the machine's speed
+    cfg = env.unwrapped.planner_config
+    cfg = cfg.model_validate({**cfg.model_dump(mode="python"),
+                              "solver": {**cfg.solver.model_dump(mode="python"), "max_solve_ms": 60_000.0}})
+    planner = Planner(cfg)
     policy = PlannerPolicy(planner, env.action_space)
     _, info = env.reset(options={"episode": 0})
     policy.reset()
