@@ -177,9 +177,10 @@ class OnlineCalibration:
         self.scored = np.zeros((g, n), dtype=np.int64)
         self.misses = np.zeros((g, n), dtype=np.int64)
         self._fresh = np.zeros((g, n), dtype=np.int64)  # scores since the window's quantile was last taken
-        # the kernels' outputs: d2, s_used, r_used (float) and group, step, column (int) of each score; a window
-        self._out = np.empty((3, slots * capacity * n))
-        self._out_i = np.empty((3, slots * capacity * n), dtype=np.int64)
+        # the kernels' outputs: d2, s_used, r_used (float) and group, step, column (int) of each score, sized by
+        # _score to the buffers; a window
+        self._out = np.empty((3, 0))
+        self._out_i = np.empty((3, 0), dtype=np.int64)
         self._scratch = np.empty(self.window)
 
     def _grow(self, capacity: int) -> None:
@@ -222,16 +223,9 @@ class OnlineCalibration:
         groups, r = self._last_groups, self._last_r
         if groups is None or r is None:
             return np.ones((0, self._horizon))
-        q = chi2_2dof_quantile(float(level))
-        n, w = self._horizon, self.window
-        table = np.ones((self.max_groups, n))
-        for g in np.unique(groups):
-            have = np.minimum(self.scored[g], w)
-            for m in np.unique(have[have >= self.min_scores]):
-                steps = np.flatnonzero(have == m)
-                kth = min(math.ceil((m + 1) * level), m) - 1
-                vals = np.partition(self._ring[g, steps, :m], kth, axis=1)[:, kth]
-                table[g, steps] = np.maximum(vals / q, 1e-6)
+        table = np.ones((self.max_groups, self._horizon))
+        _window_scales(self._ring, self.scored, np.unique(groups), float(level), chi2_2dof_quantile(float(level)),
+                       self.min_scores, self._scratch, table)
         return np.asarray(table[groups] * r[:, None])
 
     def miscoverage(self) -> dict[str, list[float]]:
@@ -479,20 +473,40 @@ def _update_groups(g: np.ndarray, k: np.ndarray, d2: np.ndarray, s_used: np.ndar
             continue
         fresh_f[f] = 0
         have = min(have_all, w)
-        if have < min_scores:
-            continue
-        kth = min(math.ceil((have + 1) * level), have) - 1
-        vals = scratch[:have]
-        vals[:] = ring_f[f, :have]
-        vals.sort()
-        base[gi, ki] = max(vals[kth] / q, 1e-6)
+        if have >= min_scores:
+            base[gi, ki] = _window_scale(ring_f[f], have, level, q, scratch)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _window_scale(ring: np.ndarray, have: int, level: float, q: float,
+                  scratch: np.ndarray) -> float:  # pragma: no cover - compiled
+    """The split-conformal scale of one group and step: the ``ceil((have + 1) level)``-th smallest of the
+    first ``have`` scores of its ring, over the chi-square quantile q (at least 1e-6)."""
+    kth = min(math.ceil((have + 1) * level), have) - 1
+    vals = scratch[:have]
+    vals[:] = ring[:have]
+    vals.sort()
+    return max(vals[kth] / q, 1e-6)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _window_scales(ring: np.ndarray, scored: np.ndarray, groups: np.ndarray, level: float, q: float,
+                   min_scores: int, scratch: np.ndarray, table: np.ndarray) -> None:  # pragma: no cover
+    """``_window_scale`` at ``level`` for every step of ``groups`` whose ring holds ``min_scores`` scores, into
+    ``table`` (G, N); the other entries are left as they are."""
+    w = ring.shape[2]
+    for g in groups:
+        for k in range(ring.shape[1]):
+            have = min(scored[g, k], w)
+            if have >= min_scores:
+                table[g, k] = _window_scale(ring[g, k], have, level, q, scratch)
 
 
 def compile_kernels() -> None:
     """Compile (or load from numba's cache) the layer's kernels on the argument types of a planning loop, through
     a short stream of one track (``riskmpc.kernels``): once per process, when the first calibrated predictor is
     built, so that no planning step waits for the compiler."""
-    if _due_scores.signatures and _update_groups.signatures and _issue_rows.signatures:
+    if all(k.signatures for k in (_due_scores, _update_groups, _issue_rows, _window_scales)):
         return
     layer = OnlineCalibration(level=0.9, window=4, min_scores=1)
     eye = np.tile(np.eye(2), (1, 2, 1, 1))
@@ -501,6 +515,7 @@ def compile_kernels() -> None:
         pred = Prediction(mean=np.array([[[0.2, 0.0], [0.3, 0.0]]]), cov=eye * 0.01, ids=(0,), radii=np.ones(1),
                           dt=0.1, sources=("cv",))
         layer.calibrate([track], pred, now=t)
+    layer.scales_at(0.5)
 
 
 class OnlineCalibratedPredictor:
