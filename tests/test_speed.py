@@ -154,7 +154,7 @@ def test_constraints_left_out_hold_for_every_feasible_rollout(seed, v0):
 
 def test_nlp_solution_does_not_depend_on_the_slot_count_when_all_fit():
     cfg_a, data = problem(paper_planner_config(NO_CODEGEN), obstacles=3, static=2, seed=2)
-    cfg_b = paper_planner_config({"solver": {"codegen": False, "constraint_slots": 40}})
+    cfg_b = paper_planner_config({"solver": {**NO_CODEGEN["solver"], "constraint_slots": 40}})
     a = IpoptSolver(cfg_a).solve(data, cold_guess(data, cfg_a))
     b = IpoptSolver(cfg_b).solve(data, cold_guess(data, cfg_b))
     assert a.success and b.success
