@@ -22,6 +22,7 @@ people = {1: ((4.0, -3.0), (0.0, 0.9)), 2: ((5.5, 3.0), (0.0, -0.8))}  # id: (st
 history: dict[int, list[tuple[float, float, float]]] = {i: [] for i in people}
 closest = math.inf
 t = 0.0
+reached = False
 for k in range(200):
     t = k * dt
     tracks = []
@@ -39,7 +40,8 @@ for k in range(200):
     x, y, heading = x + dt * v * math.cos(heading), y + dt * v * math.sin(heading), heading + dt * w
     v += dt * (result.control.v - v) / cfg.tau_v
     w += dt * (result.control.w - w) / cfg.tau_w
-    if math.hypot(goal[0] - x, goal[1] - y) < cfg.robot_radius:
+    if math.hypot(goal[0] - x, goal[1] - y) < cfg.robot_radius:  # the robot's disc covers the goal
+        reached = True
         break
-print(f"stopped at ({x:.2f}, {y:.2f}) after {t:.1f} s, {math.hypot(goal[0] - x, goal[1] - y):.2f} m from the goal; "
-      f"closest surface distance to a person {closest:.2f} m")
+print(f"{'reached the goal' if reached else 'did not reach the goal'}: stopped at ({x:.2f}, {y:.2f}) after {t:.1f} s, "
+      f"{math.hypot(goal[0] - x, goal[1] - y):.3f} m from it; closest surface distance to a person {closest:.3f} m")

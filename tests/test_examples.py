@@ -31,9 +31,9 @@ def test_every_example_is_tested() -> None:
 @pytest.mark.slow
 def test_plan_among_people_reaches_the_goal_without_touching_anyone() -> None:
     last = run("plan_among_people.py").strip().splitlines()[-1]
-    m = re.search(r"([\d.]+) m from the goal; closest surface distance to a person (-?[\d.]+) m", last)
+    m = re.match(r"(reached|did not reach) the goal: .* closest surface distance to a person (-?[\d.]+) m", last)
     assert m, last
-    assert float(m.group(1)) < 0.3 and float(m.group(2)) > 0.0
+    assert m.group(1) == "reached" and float(m.group(2)) > 0.0, last
 
 
 @pytest.mark.slow
