@@ -222,6 +222,9 @@ class LatticeOptions(SolverOptions):
     # the moving-obstacle slack of step i weighs 1 + speed_slack |v_i| / v_max: breaking a person's safety
     # constraint at speed costs more than doing it slowly (0: the paper's penalty; see docs/solvers.md)
     speed_slack: NonNegFloat = 2.0
+    # s: a plan whose rollout touches a predicted person (or static point) within this look-ahead loses to every
+    # plan that touches later or never (then the cost decides); 0: the cost alone
+    contact_time: NonNegFloat = 1.0
     seed: int = 0
 
 

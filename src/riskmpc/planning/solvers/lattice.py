@@ -35,6 +35,11 @@ scores (the plan's report still evaluates the paper's cost on the planner's pred
    of a person's way). With ``speed_slack`` > 0 (2 by default) the moving-obstacle slack of a step also
    weighs 1 + speed_slack |v| / v_max, so that among plans that cannot keep a person's constraint the slower
    ones win.
+4. **Contact first.** A candidate whose rollout overlaps a predicted person's disc (robot radius plus theirs,
+   no margin, on either hypothesis of 1.) or a static point's within ``contact_time`` s (1 s by default) loses
+   to every candidate that touches later or not at all; the cost decides among candidates that touch at the
+   same step. Among plans that all break a safety margin, the one that postpones the contact the longest wins,
+   so that a crowd closing in does not make the cheapest violation the one that walks into a person.
 
 The solve's time is bounded: the lattice is always scored; an MPPI round starts only if it is expected to end
 before the deadline (the planning step's, else ``max_solve_ms`` after the start of the solve), by the duration
@@ -64,6 +69,7 @@ __all__ = ["LatticeSolver", "hypotheses", "manoeuvres", "safety_profile"]
 
 _MOVING = 0.1  # m/s: a person slower than this is standing, no stopping hypothesis of its own
 _WALKING = 0.5  # m/s: from this speed on a person's margin may reach inflation_cap
+_CONTACT_RANK = 1e9  # rank cost per step of the contact look-ahead lost to a predicted contact (above any cost)
 
 
 def hypotheses(data: ProblemData, cfg: PlannerConfig, options: LatticeOptions) -> ProblemData:
@@ -201,7 +207,29 @@ class LatticeSolver(NothingToCompile):
             slacks[..., 0] *= 1.0 + self.options.speed_slack * np.abs(x[:, 1:, 3]) / c.v_max
         terms = evaluate_costs(x, u, data, self.cfg, table, slacks)
         total = np.asarray(sum(terms.values()), dtype=float)
-        return x, np.where(np.isfinite(total), total, np.inf)
+        total = np.where(np.isfinite(total), total, np.inf)
+        return x, total, total + _CONTACT_RANK * self._contact_steps_lost(x, data)
+
+    def _contact_steps_lost(self, x: FloatArray, data: ProblemData) -> FloatArray:
+        """For rollouts x (B, N+1, 5): how many of the first ``contact_time`` s come at or after the rollout's
+        first contact (robot disc overlapping a predicted person's or a static point's disc), (B,)."""
+        nc = min(self.n, int(round(self.options.contact_time / self.cfg.dt)))
+        if nc == 0 or (data.num_obstacles == 0 and data.num_static == 0):
+            return np.zeros(x.shape[0])
+        pos = x[:, 1:nc + 1, :2]  # (B, nc, 2)
+        touch = np.zeros(pos.shape[:2], dtype=bool)
+        if data.num_obstacles:
+            mean = np.asarray(data.obs_mean)[:, :nc]  # (J, nc, 2)
+            reach = (self.cfg.robot_radius + np.asarray(data.obs_radius))[None, :, None]
+            d2 = ((pos[:, None] - mean[None]) ** 2).sum(-1)  # (B, J, nc)
+            touch |= (d2 < reach**2).any(axis=1)
+        if data.num_static:
+            pts = np.asarray(data.static_xy)
+            reach_s = (self.cfg.robot_radius + np.asarray(data.static_radius))[None, :, None]
+            d2s = ((pos[:, None] - pts[None, :, None]) ** 2).sum(-1)  # (B, M, nc)
+            touch |= (d2s < reach_s**2).any(axis=1)
+        first = np.where(touch.any(axis=1), touch.argmax(axis=1), nc)
+        return (nc - first).astype(float)
 
     def solve(self, data: ProblemData, guess: Guess, deadline: float | None = None) -> SolveOutput:
         t0 = time.perf_counter()
@@ -218,15 +246,15 @@ class LatticeSolver(NothingToCompile):
         labels = ["warm start", "brake"] + ["lattice"] * len(lattice)
         u = np.concatenate([np.asarray(guess.controls, dtype=float)[None], brake, lattice])
         t_score = time.perf_counter()
-        x, cost = self._score(u, scored, table)
+        x, cost, rank = self._score(u, scored, table)
         now = time.perf_counter()
         lattice_ms = (now - t0) * 1e3
         # a round scores o.samples + 1 sequences: at least as long as that share of the lattice's scoring in this
         # solve (what makes this solve slow, e.g. a crowd that grew, makes its rounds slow too), and as the last
         # round measured
         round_s = max(self._round_s, (now - t_score) * (o.samples + 1) / len(u))
-        k = int(np.argmin(cost))
-        best_u, best_x, best_j, how = u[k].copy(), x[k].copy(), float(cost[k]), labels[k]
+        k = int(np.argmin(rank))
+        best_u, best_x, best_j, best_r, how = u[k].copy(), x[k].copy(), float(cost[k]), float(rank[k]), labels[k]
         iters = 0
         time_limited = False
         nominal = best_u
@@ -240,21 +268,24 @@ class LatticeSolver(NothingToCompile):
             noise = self.rng.standard_normal((o.samples, self.interp.shape[1], 2)) * self.sigma
             samples = nominal[None] + np.einsum("nk,bkc->bnc", self.interp, noise)
             samples[0] = nominal
-            xs, cs = self._score(samples, scored, table)
+            xs, cs, rs = self._score(samples, scored, table)
             finite = np.isfinite(cs)
             if not finite.any():
                 break
-            k = int(np.argmin(cs))
-            if cs[k] < best_j:
-                best_u, best_x, best_j, how = samples[k].copy(), xs[k].copy(), float(cs[k]), "mppi"
+            k = int(np.argmin(rs))
+            if rs[k] < best_r:
+                best_u, best_x, best_j, best_r, how = samples[k].copy(), xs[k].copy(), float(cs[k]), float(rs[k]), "mppi"
+            # the weights of the best contact tier's samples (the cost within it)
+            cs = np.where(rs - cs <= float(rs[k] - cs[k]), cs, np.inf)
+            finite = np.isfinite(cs)
             c = cs[finite]
             elite = np.partition(c, min(len(c) - 1, max(1, len(c) // 10)))
             lam = o.temperature * max(float(elite[min(len(c) - 1, max(1, len(c) // 10))] - c.min()), 1e-9)
             wts = np.where(finite, np.exp(-(cs - c.min()) / lam), 0.0)
             mean_u = np.tensordot(wts / wts.sum(), samples, axes=1)[None]
-            mx, mc = self._score(mean_u, scored, table)
-            if mc[0] < best_j:
-                best_u, best_x, best_j, how = mean_u[0].copy(), mx[0].copy(), float(mc[0]), "mppi mean"
+            mx, mc, mr = self._score(mean_u, scored, table)
+            if mr[0] < best_r:
+                best_u, best_x, best_j, best_r, how = mean_u[0].copy(), mx[0].copy(), float(mc[0]), float(mr[0]), "mppi mean"
             nominal = best_u
             round_s = self._round_s = self._round_seen_s = time.perf_counter() - t_round
         return rollout_output(best_x, best_u, best_j, scored, cfg, t0=t0, message=how, iterations=iters,
