@@ -4,6 +4,7 @@ the default planner in closed loop among ORCA humans."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -186,10 +187,72 @@ def test_speed_slack_weighs_each_steps_moving_slack_by_the_robots_speed(k: float
     u = np.stack([rng.uniform([0.0, -1.5], [1.25, 1.5], (base.prediction_horizon, 2)) for _ in range(6)])
     u[0] = 0.0  # a plan that stays put: the walker reaches it, a slack at zero speed
     plain, weighted = LatticeSolver(base), LatticeSolver(cfg)
-    x0, c0 = plain._score(u.copy(), data, None)
-    x1, c1 = weighted._score(u.copy(), data, None)
+    x0, c0, _ = plain._score(u.copy(), data, None)
+    x1, c1, _ = weighted._score(u.copy(), data, None)
     np.testing.assert_array_equal(x0, x1)
     s = safety_violation(x0, data, base, split=True)[..., 0] * plain.profile[None, :]
     extra = base.risk.slack_weight * (s * k * np.abs(x0[:, 1:, 3]) / base.v_max).sum(axis=1)
     np.testing.assert_allclose(c1 - c0, extra, rtol=1e-9, atol=1e-6)
     assert np.any(s > 0) and np.all(c1 >= c0 - 1e-9)
+
+
+def _contacts(x: np.ndarray, data: ProblemData, cfg: PlannerConfig, steps: int) -> np.ndarray:
+    """Reference: the first of steps 1..``steps`` at which each rollout x (B, N+1, 5) overlaps a person's disc
+    (robot radius + theirs) or a static point's, counted from 0; ``steps`` when none does."""
+    out = np.full(x.shape[0], steps)
+    for b in range(x.shape[0]):
+        for i in range(steps):
+            p = x[b, i + 1, :2]
+            near = [np.hypot(*(p - data.obs_mean[j, i])) < cfg.robot_radius + data.obs_radius[j]
+                    for j in range(data.num_obstacles)]
+            near += [np.hypot(*(p - data.static_xy[m])) < cfg.robot_radius + data.static_radius[m]
+                     for m in range(data.num_static)]
+            if any(near):
+                out[b] = i
+                break
+    return out
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), contact=st.sampled_from([0.0, 0.45, 1.0, 2.0]))
+def test_a_plan_that_touches_a_person_sooner_ranks_below_one_that_touches_later(seed: int, contact: float):
+    """``contact_time`` T: a rollout's rank is its cost plus a constant above any cost per step of the first T s
+    lost to its first contact (overlap with a predicted person's or a static point's disc), so that the rank
+    orders rollouts by their first contact, then by cost; T = 0 ranks by the cost alone."""
+    assert solver_options(PlannerConfig(), LatticeOptions).contact_time == 1.0
+    cfg = planner_config({}, solver={"contact_time": contact})
+    rng = np.random.default_rng(seed)
+    walkers = [_walker(cfg, tuple(rng.uniform([0.5, -1.5], [3.0, 1.5])), tuple(rng.uniform(-1.2, 1.2, 2)))
+               for _ in range(3)]
+    data = _data(cfg, walkers, x0=(0.0, 0.0, 0.0, float(rng.uniform(0, 1.25)), 0.0))
+    data = dataclasses.replace(data, static_xy=rng.uniform(-2, 3, (2, 2)), static_radius=np.full(2, 0.2))
+    u = np.stack([rng.uniform([0.0, -1.5], [1.25, 1.5], (cfg.prediction_horizon, 2)) for _ in range(12)])
+    solver = LatticeSolver(cfg)
+    x, cost, rank = solver._score(u, data, None)
+    steps = min(cfg.prediction_horizon, round(contact / cfg.dt))
+    first = _contacts(x, data, cfg, steps)
+    np.testing.assert_allclose(rank - cost, 1e9 * (steps - first), rtol=0, atol=1e-3 * 1e9)
+    order = np.argsort(rank, kind="stable")
+    assert np.all(np.diff(first[order]) <= 0)  # later (or no) contact first
+    if steps == 0:
+        np.testing.assert_array_equal(rank, cost)
+
+
+def test_a_closing_crowd_gets_the_plan_that_touches_last():
+    """Three people close in on a slow robot from ahead and both sides, so that every plan breaks a safety
+    margin: the plan the solver returns touches none of the predicted people (or the stopping hypotheses)
+    sooner than the best candidate of its lattice does, and with contact_time = 0 it is the cheapest one."""
+    cfg = PlannerConfig()
+    walkers = [_walker(cfg, (1.6, 0.0), (-1.0, 0.0)), _walker(cfg, (0.4, 1.3), (0.0, -1.0)),
+               _walker(cfg, (0.4, -1.3), (0.0, 1.0))]
+    data = _data(cfg, walkers, x0=(0.0, 0.0, 0.0, 0.3, 0.0), goal=(6.0, 0.0))
+    solver = LatticeSolver(cfg)
+    out = solver.solve(data, cold_guess(data, cfg))
+    scored = hypotheses(data, cfg, solver.options)
+    steps = round(solver.options.contact_time / cfg.dt)
+    lattice = manoeuvres(data.x0, data.goal, cfg, solver.options)
+    x, _, _ = solver._score(lattice, scored, None)
+    best_lattice = _contacts(x, scored, cfg, steps).max()
+    assert best_lattice < steps  # every lattice plan touches someone within contact_time
+    assert _contacts(out.states[None], scored, cfg, steps)[0] >= best_lattice
+    assert out.max_slack > 0  # and no plan keeps every margin

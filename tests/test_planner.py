@@ -298,12 +298,14 @@ sys.exit(1 if grew else 0)
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("solver", "predictor"),
-                         [("ipopt", "neural"), ("sampling", "cv"), ("dwa", "cv"), ("acados", "cv")])
+                         [("lattice", "cv"), ("ipopt", "neural"), ("sampling", "cv"), ("dwa", "cv"),
+                          ("acados", "cv")])
 def test_a_closed_loop_compiles_no_kernel_after_the_planner_is_built(solver, predictor):
     """numba compiles a kernel per combination of argument types (read-only or writable arrays included): a
     combination first met inside the loop stalls that step by a compilation or a cache load. In a fresh
     process, after the planner (and its solver and predictor) is built, a whole episode (the neural predictor
-    past its history length, the sampling solver, DWA, acados) compiles nothing more."""
+    past its history length, the default crowd solver, the sampling solver, DWA, acados) compiles nothing
+    more."""
     if solver == "acados":
         from riskmpc.install.acados import AcadosUnavailable, load_template
 

@@ -49,6 +49,7 @@ __all__ = [
     "Ops",
     "chance_quantile",
     "collision_risk",
+    "first_contacts",
     "lambda_max_2x2",
     "map_gaussian_risk",
     "obstacle_risk_exact",
@@ -245,6 +246,50 @@ def safety_violation(states: FloatArray, data: ProblemData, cfg: PlannerConfig, 
                 np.asarray(safe_distance(cfg.robot_radius, data.static_radius, r.d_margin), dtype=np.float64),
                 r.constraint == "chance", float(r.k_sigma), float(chance_quantile(r.chance_epsilon)), out)
     return out if split else out.max(axis=2)
+
+
+def first_contacts(states: FloatArray, data: ProblemData, robot_radius: float, steps: int) -> np.ndarray:
+    """For rollouts ``states`` (B, N+1, 5): the first of steps 1..``steps`` (counted from 0) at which the
+    robot's disc overlaps a moving obstacle's predicted disc (mean position, radius r_r + r_o, no margin) or a
+    static point's, ``steps`` where none does; (B,) int64. Compiled (``_first_contacts``)."""
+    b, n1, _ = states.shape
+    steps = max(0, min(int(steps), n1 - 1))
+    out = np.full(b, steps, dtype=np.int64)
+    if steps and (data.num_obstacles or data.num_static):
+        _first_contacts(frozen(states[:, 1:steps + 1, 0]), frozen(states[:, 1:steps + 1, 1]),
+                        frozen(np.asarray(data.obs_mean)[:, :steps]),
+                        frozen(robot_radius + np.asarray(data.obs_radius, dtype=float)), frozen(data.static_xy),
+                        frozen(robot_radius + np.asarray(data.static_radius, dtype=float)), out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _first_contacts(px: np.ndarray, py: np.ndarray, mean: np.ndarray, reach: np.ndarray, static_xy: np.ndarray,
+                    static_reach: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``first_contacts`` into out (B,) (preset to the step count) for positions px, py (B, S) of steps
+    1..S, moving obstacles mean (J, S, 2) with contact distances reach (J,), static points (M, 2) with
+    static_reach (M,)."""
+    nb, n = px.shape
+    for b in range(nb):
+        for i in range(n):
+            x, y = px[b, i], py[b, i]
+            hit = False
+            for j in range(mean.shape[0]):
+                dx = x - mean[j, i, 0]
+                dy = y - mean[j, i, 1]
+                if dx * dx + dy * dy < reach[j] * reach[j]:
+                    hit = True
+                    break
+            if not hit:
+                for m in range(static_xy.shape[0]):
+                    dx = x - static_xy[m, 0]
+                    dy = y - static_xy[m, 1]
+                    if dx * dx + dy * dy < static_reach[m] * static_reach[m]:
+                        hit = True
+                        break
+            if hit:
+                out[b] = i
+                break
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

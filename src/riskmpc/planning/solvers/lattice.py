@@ -56,12 +56,13 @@ import numba
 import numpy as np
 
 from riskmpc.config import LatticeOptions, PlannerConfig, solver_options
+from riskmpc.kernels import frozen
 from riskmpc.model.dynamics import rollout_projected
 from riskmpc.model.limits import brake_speed, reach_bound
 from riskmpc.planning.costs import evaluate_costs
 from riskmpc.planning.costs.map import MapRiskTable
 from riskmpc.planning.problem import ProblemData
-from riskmpc.planning.risk import chance_quantile, safety_violation
+from riskmpc.planning.risk import chance_quantile, first_contacts, safety_violation
 from riskmpc.planning.solvers.base import Guess, NothingToCompile, SolveOutput, rollout_output
 from riskmpc.types import FloatArray
 
@@ -193,14 +194,31 @@ class LatticeSolver(NothingToCompile):
         self.interp = np.zeros((self.n, knots))
         self.interp[np.arange(self.n), lo] += 1.0 - frac
         self.interp[np.arange(self.n), hi] += frac
+        self._contact_steps = min(self.n, int(round(o.contact_time / cfg.dt)))
+        self._compile()
         self._round_s = 0.0  # the duration of the latest MPPI round (s): whether the next one fits the deadline
         self._round_seen_s = 0.0  # the latest round as measured (s), for the record: _round_s decays when skipped
 
-    def _score(self, u: FloatArray, data: ProblemData, table: MapRiskTable | None) -> tuple[FloatArray, FloatArray]:
-        """Project and roll out u (B, N, 2) in place; its states (B, N+1, 5) and costs (B,) (inf if not finite)."""
+    def _compile(self) -> None:
+        """The solver's kernels (rollouts, contacts) on the argument types of its solves, before the first one."""
+        c = self.cfg
+        u = np.zeros((1, self.n, 2))
+        x = np.empty((1, self.n + 1, 5))
+        _rollouts(u, frozen(np.zeros(5)), x, c.dt, c.tau_v, c.tau_w, c.tau_w * c.angular_accel_max, c.v_min, c.v_max,
+                  c.w_max)
+        one = np.zeros((1, self.n, 2))
+        data = ProblemData(x0=np.zeros(5), u_prev=np.zeros(2), goal=np.ones(2), psi_ref=0.0, obs_mean=one,
+                           obs_cov=np.broadcast_to(np.eye(2), (1, self.n, 2, 2)).copy(), obs_radius=np.ones(1),
+                           static_xy=np.zeros((1, 2)), static_radius=np.ones(1))
+        first_contacts(x, data, c.robot_radius, 1)
+
+    def _score(self, u: FloatArray, data: ProblemData,
+               table: MapRiskTable | None) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Project and roll out u (B, N, 2) in place; its states (B, N+1, 5), costs (B,) (inf if not finite) and
+        ranks (B,): the cost plus ``_CONTACT_RANK`` per step of the contact look-ahead lost to a contact."""
         x = np.empty((u.shape[0], self.n + 1, 5))
         c = self.cfg
-        _rollouts(u, np.ascontiguousarray(data.x0, dtype=np.float64), x, c.dt, c.tau_v, c.tau_w,
+        _rollouts(u, frozen(data.x0), x, c.dt, c.tau_v, c.tau_w,
                   c.tau_w * c.angular_accel_max, c.v_min, c.v_max, c.w_max)
         slacks = safety_violation(x, data, self.cfg, split=True) * self.profile[None, :, None]
         if self.options.speed_slack > 0:
@@ -208,28 +226,13 @@ class LatticeSolver(NothingToCompile):
         terms = evaluate_costs(x, u, data, self.cfg, table, slacks)
         total = np.asarray(sum(terms.values()), dtype=float)
         total = np.where(np.isfinite(total), total, np.inf)
-        return x, total, total + _CONTACT_RANK * self._contact_steps_lost(x, data)
+        return x, total, np.asarray(total + _CONTACT_RANK * self._contact_steps_lost(x, data), dtype=float)
 
     def _contact_steps_lost(self, x: FloatArray, data: ProblemData) -> FloatArray:
         """For rollouts x (B, N+1, 5): how many of the first ``contact_time`` s come at or after the rollout's
-        first contact (robot disc overlapping a predicted person's or a static point's disc), (B,)."""
-        nc = min(self.n, int(round(self.options.contact_time / self.cfg.dt)))
-        if nc == 0 or (data.num_obstacles == 0 and data.num_static == 0):
-            return np.zeros(x.shape[0])
-        pos = x[:, 1:nc + 1, :2]  # (B, nc, 2)
-        touch = np.zeros(pos.shape[:2], dtype=bool)
-        if data.num_obstacles:
-            mean = np.asarray(data.obs_mean)[:, :nc]  # (J, nc, 2)
-            reach = (self.cfg.robot_radius + np.asarray(data.obs_radius))[None, :, None]
-            d2 = ((pos[:, None] - mean[None]) ** 2).sum(-1)  # (B, J, nc)
-            touch |= (d2 < reach**2).any(axis=1)
-        if data.num_static:
-            pts = np.asarray(data.static_xy)
-            reach_s = (self.cfg.robot_radius + np.asarray(data.static_radius))[None, :, None]
-            d2s = ((pos[:, None] - pts[None, :, None]) ** 2).sum(-1)  # (B, M, nc)
-            touch |= (d2s < reach_s**2).any(axis=1)
-        first = np.where(touch.any(axis=1), touch.argmax(axis=1), nc)
-        return (nc - first).astype(float)
+        first contact (``risk.first_contacts``), (B,)."""
+        nc = self._contact_steps
+        return (nc - first_contacts(x, data, self.cfg.robot_radius, nc)).astype(float)
 
     def solve(self, data: ProblemData, guess: Guess, deadline: float | None = None) -> SolveOutput:
         t0 = time.perf_counter()
@@ -274,9 +277,10 @@ class LatticeSolver(NothingToCompile):
                 break
             k = int(np.argmin(rs))
             if rs[k] < best_r:
-                best_u, best_x, best_j, best_r, how = samples[k].copy(), xs[k].copy(), float(cs[k]), float(rs[k]), "mppi"
-            # the weights of the best contact tier's samples (the cost within it)
-            cs = np.where(rs - cs <= float(rs[k] - cs[k]), cs, np.inf)
+                best_u, best_x, how = samples[k].copy(), xs[k].copy(), "mppi"
+                best_j, best_r = float(cs[k]), float(rs[k])
+            # the weights: the samples of the best contact tier (the cost within it)
+            cs = np.where(rs - cs < float(rs[k] - cs[k]) + 0.5 * _CONTACT_RANK, cs, np.inf)
             finite = np.isfinite(cs)
             c = cs[finite]
             elite = np.partition(c, min(len(c) - 1, max(1, len(c) // 10)))
@@ -285,7 +289,8 @@ class LatticeSolver(NothingToCompile):
             mean_u = np.tensordot(wts / wts.sum(), samples, axes=1)[None]
             mx, mc, mr = self._score(mean_u, scored, table)
             if mr[0] < best_r:
-                best_u, best_x, best_j, best_r, how = mean_u[0].copy(), mx[0].copy(), float(mc[0]), float(mr[0]), "mppi mean"
+                best_u, best_x, how = mean_u[0].copy(), mx[0].copy(), "mppi mean"
+                best_j, best_r = float(mc[0]), float(mr[0])
             nominal = best_u
             round_s = self._round_s = self._round_seen_s = time.perf_counter() - t_round
         return rollout_output(best_x, best_u, best_j, scored, cfg, t0=t0, message=how, iterations=iters,
