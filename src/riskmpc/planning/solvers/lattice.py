@@ -40,6 +40,10 @@ scores (the plan's report still evaluates the paper's cost on the planner's pred
    to every candidate that touches later or not at all; the cost decides among candidates that touch at the
    same step. Among plans that all break a safety margin, the one that postpones the contact the longest wins,
    so that a crowd closing in does not make the cheapest violation the one that walks into a person.
+5. **Room at a goal beside someone standing.** The collision risk (23) of a person standing (predicted slower
+   than 0.1 m/s) counts from ``standing_risk_shift`` m closer (0.15 by default): a goal a person stands next to
+   is otherwise ringed by risk the goal's pull cannot outweigh, and the robot parks just outside the goal's
+   tolerance. Their safety constraint, and so the slack penalty, is unchanged.
 
 The solve's time is bounded: the lattice is always scored; an MPPI round starts only if it is expected to end
 before the deadline (the planning step's, else ``max_solve_ms`` after the start of the solve), by the duration
@@ -66,7 +70,7 @@ from riskmpc.planning.risk import chance_quantile, first_contacts, safety_violat
 from riskmpc.planning.solvers.base import Guess, NothingToCompile, SolveOutput, rollout_output
 from riskmpc.types import FloatArray
 
-__all__ = ["LatticeSolver", "hypotheses", "manoeuvres", "safety_profile"]
+__all__ = ["LatticeSolver", "hypotheses", "manoeuvres", "safety_profile", "standing_risk"]
 
 _MOVING = 0.1  # m/s: a person slower than this is standing, no stopping hypothesis of its own
 _WALKING = 0.5  # m/s: from this speed on a person's margin may reach inflation_cap
@@ -101,6 +105,21 @@ def hypotheses(data: ProblemData, cfg: PlannerConfig, options: LatticeOptions) -
             radius = np.concatenate([radius, radius[moving]])
     return dataclasses.replace(data, obs_mean=np.ascontiguousarray(mean), obs_cov=np.ascontiguousarray(cov),
                                obs_radius=np.ascontiguousarray(radius))
+
+
+def standing_risk(scored: ProblemData, cfg: PlannerConfig, options: LatticeOptions) -> ProblemData | None:
+    """The problem of the cost terms: ``scored`` with the radius of every obstacle standing (predicted slower
+    than 0.1 m/s) reduced by ``standing_risk_shift``, so that its collision risk (23) starts that much closer
+    (the safety slacks and the contact test keep the true radii); None when nothing changes."""
+    mean = np.asarray(scored.obs_mean)
+    if options.standing_risk_shift <= 0 or scored.num_obstacles == 0 or mean.shape[1] < 2:
+        return None
+    v0 = (mean[:, 1] - mean[:, 0]) / cfg.dt
+    standing = np.hypot(v0[:, 0], v0[:, 1]) <= _MOVING
+    if not standing.any():
+        return None
+    radius = np.asarray(scored.obs_radius, dtype=float) - np.where(standing, options.standing_risk_shift, 0.0)
+    return dataclasses.replace(scored, obs_radius=np.ascontiguousarray(radius))
 
 
 def safety_profile(cfg: PlannerConfig, options: LatticeOptions) -> FloatArray:
@@ -212,10 +231,11 @@ class LatticeSolver(NothingToCompile):
                            static_xy=np.zeros((1, 2)), static_radius=np.ones(1))
         first_contacts(x, data, c.robot_radius, 1)
 
-    def _score(self, u: FloatArray, data: ProblemData,
-               table: MapRiskTable | None) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def _score(self, u: FloatArray, data: ProblemData, table: MapRiskTable | None,
+               costed: ProblemData | None = None) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Project and roll out u (B, N, 2) in place; its states (B, N+1, 5), costs (B,) (inf if not finite) and
-        ranks (B,): the cost plus ``_CONTACT_RANK`` per step of the contact look-ahead lost to a contact."""
+        ranks (B,): the cost plus ``_CONTACT_RANK`` per step of the contact look-ahead lost to a contact. The
+        slacks and contacts are of ``data``, the cost terms of ``costed`` (default ``data``)."""
         x = np.empty((u.shape[0], self.n + 1, 5))
         c = self.cfg
         _rollouts(u, frozen(data.x0), x, c.dt, c.tau_v, c.tau_w,
@@ -223,7 +243,7 @@ class LatticeSolver(NothingToCompile):
         slacks = safety_violation(x, data, self.cfg, split=True) * self.profile[None, :, None]
         if self.options.speed_slack > 0:
             slacks[..., 0] *= 1.0 + self.options.speed_slack * np.abs(x[:, 1:, 3]) / c.v_max
-        terms = evaluate_costs(x, u, data, self.cfg, table, slacks)
+        terms = evaluate_costs(x, u, data if costed is None else costed, self.cfg, table, slacks)
         total = np.asarray(sum(terms.values()), dtype=float)
         total = np.where(np.isfinite(total), total, np.inf)
         return x, total, np.asarray(total + _CONTACT_RANK * self._contact_steps_lost(x, data), dtype=float)
@@ -239,6 +259,7 @@ class LatticeSolver(NothingToCompile):
         cfg, o, n = self.cfg, self.options, self.n
         stop_at = t0 + o.max_solve_ms / 1e3 if deadline is None else deadline
         scored = hypotheses(data, cfg, o)
+        costed = standing_risk(scored, cfg, o)
         table = None
         if data.occupancy is not None and cfg.weights.map > 0:
             reach = reach_bound(data.x0, cfg) * n * cfg.dt + data.occupancy.resolution
@@ -249,7 +270,7 @@ class LatticeSolver(NothingToCompile):
         labels = ["warm start", "brake"] + ["lattice"] * len(lattice)
         u = np.concatenate([np.asarray(guess.controls, dtype=float)[None], brake, lattice])
         t_score = time.perf_counter()
-        x, cost, rank = self._score(u, scored, table)
+        x, cost, rank = self._score(u, scored, table, costed)
         now = time.perf_counter()
         lattice_ms = (now - t0) * 1e3
         # a round scores o.samples + 1 sequences: at least as long as that share of the lattice's scoring in this
@@ -271,7 +292,7 @@ class LatticeSolver(NothingToCompile):
             noise = self.rng.standard_normal((o.samples, self.interp.shape[1], 2)) * self.sigma
             samples = nominal[None] + np.einsum("nk,bkc->bnc", self.interp, noise)
             samples[0] = nominal
-            xs, cs, rs = self._score(samples, scored, table)
+            xs, cs, rs = self._score(samples, scored, table, costed)
             finite = np.isfinite(cs)
             if not finite.any():
                 break
@@ -287,7 +308,7 @@ class LatticeSolver(NothingToCompile):
             lam = o.temperature * max(float(elite[min(len(c) - 1, max(1, len(c) // 10))] - c.min()), 1e-9)
             wts = np.where(finite, np.exp(-(cs - c.min()) / lam), 0.0)
             mean_u = np.tensordot(wts / wts.sum(), samples, axes=1)[None]
-            mx, mc, mr = self._score(mean_u, scored, table)
+            mx, mc, mr = self._score(mean_u, scored, table, costed)
             if mr[0] < best_r:
                 best_u, best_x, how = mean_u[0].copy(), mx[0].copy(), "mppi mean"
                 best_j, best_r = float(mc[0]), float(mr[0])
