@@ -41,9 +41,10 @@ scores (the plan's report still evaluates the paper's cost on the planner's pred
    same step. Among plans that all break a safety margin, the one that postpones the contact the longest wins,
    so that a crowd closing in does not make the cheapest violation the one that walks into a person.
 5. **Room at a goal beside someone standing.** The collision risk (23) of a person standing (predicted slower
-   than 0.1 m/s) counts from ``standing_risk_shift`` m closer (0.15 by default): a goal a person stands next to
-   is otherwise ringed by risk the goal's pull cannot outweigh, and the robot parks just outside the goal's
-   tolerance. Their safety constraint, and so the slack penalty, is unchanged.
+   than 0.1 m/s) by the goal (their disc within 1 m of it) counts from ``standing_risk_shift`` m closer (0.15 by
+   default): a goal a person stands next to is otherwise ringed by risk the goal's pull cannot outweigh, and the
+   robot parks just outside the goal's tolerance. Their safety constraint, and so the slack penalty, is
+   unchanged; people standing elsewhere keep the paper's risk (they may walk on).
 
 The solve's time is bounded: the lattice is always scored; an MPPI round starts only if it is expected to end
 before the deadline (the planning step's, else ``max_solve_ms`` after the start of the solve), by the duration
@@ -74,6 +75,7 @@ __all__ = ["LatticeSolver", "hypotheses", "manoeuvres", "safety_profile", "stand
 
 _MOVING = 0.1  # m/s: a person slower than this is standing, no stopping hypothesis of its own
 _WALKING = 0.5  # m/s: from this speed on a person's margin may reach inflation_cap
+_BY_GOAL = 1.0  # m: a standing person whose disc comes this close to the goal has standing_risk_shift
 _CONTACT_RANK = 1e9  # rank cost per step of the contact look-ahead lost to a predicted contact (above any cost)
 
 
@@ -109,13 +111,17 @@ def hypotheses(data: ProblemData, cfg: PlannerConfig, options: LatticeOptions) -
 
 def standing_risk(scored: ProblemData, cfg: PlannerConfig, options: LatticeOptions) -> ProblemData | None:
     """The problem of the cost terms: ``scored`` with the radius of every obstacle standing (predicted slower
-    than 0.1 m/s) reduced by ``standing_risk_shift``, so that its collision risk (23) starts that much closer
-    (the safety slacks and the contact test keep the true radii); None when nothing changes."""
+    than 0.1 m/s) by the goal (its disc within 1 m of it) reduced by ``standing_risk_shift``, so that its
+    collision risk (23) starts that much closer (the safety slacks and the contact test keep the true radii);
+    None when nothing changes."""
     mean = np.asarray(scored.obs_mean)
     if options.standing_risk_shift <= 0 or scored.num_obstacles == 0 or mean.shape[1] < 2:
         return None
     v0 = (mean[:, 1] - mean[:, 0]) / cfg.dt
-    standing = np.hypot(v0[:, 0], v0[:, 1]) <= _MOVING
+    p0 = mean[:, 0] - v0 * cfg.dt
+    to_goal = np.hypot(p0[:, 0] - scored.goal[0], p0[:, 1] - scored.goal[1])
+    by_goal = to_goal <= _BY_GOAL + np.asarray(scored.obs_radius)
+    standing = (np.hypot(v0[:, 0], v0[:, 1]) <= _MOVING) & by_goal
     if not standing.any():
         return None
     radius = np.asarray(scored.obs_radius, dtype=float) - np.where(standing, options.standing_risk_shift, 0.0)
