@@ -15,9 +15,9 @@ from hypothesis import strategies as st
 from riskmpc.config import LatticeOptions, PlannerConfig, planner_config, solver_options
 from riskmpc.model.dynamics import UnicycleParams, rollout
 from riskmpc.planning.problem import ProblemData
-from riskmpc.planning.risk import chance_quantile, safety_violation
+from riskmpc.planning.risk import chance_quantile, obstacle_risk_exact, safety_violation
 from riskmpc.planning.solvers import cold_guess, make_solver
-from riskmpc.planning.solvers.lattice import LatticeSolver, hypotheses, manoeuvres, safety_profile
+from riskmpc.planning.solvers.lattice import LatticeSolver, hypotheses, manoeuvres, safety_profile, standing_risk
 from tests.helpers import problem
 
 
@@ -256,3 +256,53 @@ def test_a_closing_crowd_gets_the_plan_that_touches_last():
     assert best_lattice < steps  # every lattice plan touches someone within contact_time
     assert _contacts(out.states[None], scored, cfg, steps)[0] >= best_lattice
     assert out.max_slack > 0  # and no plan keeps every margin
+
+
+def test_a_standing_persons_risk_by_the_goal_counts_from_closer_and_the_others_are_kept():
+    """``standing_risk_shift`` s: in the cost terms' problem a person standing by the goal (their disc within
+    1 m of it) has a radius s smaller (their collision risk (23) at distance d is the paper's at d + s); a
+    walking person and one standing farther from the goal keep theirs."""
+    cfg = PlannerConfig()
+    o = solver_options(cfg, LatticeOptions)
+    assert o.standing_risk_shift == 0.15
+    people = [_walker(cfg, (5.5, 0.0), (0.0, 0.0)), _walker(cfg, (5.0, 2.0), (0.8, 0.0)),
+              _walker(cfg, (3.0, 0.5), (0.0, 0.0))]
+    data = _data(cfg, people, goal=(6.0, 0.0))
+    costed = standing_risk(data, cfg, o)
+    assert costed is not None
+    np.testing.assert_allclose(costed.obs_radius, [0.3 - 0.15, 0.3, 0.3])
+
+    # the risk of the person by the goal at 0.75 m from their centre equals the unshifted risk at 0.9 m (inside
+    # the 0.2 m influence distance, so both are positive)
+    def at(d: float) -> np.ndarray:
+        return np.array([[[0.0, 0.0, 0.0, 0.0, 0.0]] + [[5.5 - d, 0.0, 0.0, 0.0, 0.0]] * cfg.prediction_horizon])
+
+    only = dataclasses.replace(data, obs_mean=data.obs_mean[:1], obs_cov=data.obs_cov[:1],
+                               obs_radius=data.obs_radius[:1])
+    shifted = standing_risk(only, cfg, o)
+    near = obstacle_risk_exact(at(0.75), shifted, cfg)
+    np.testing.assert_allclose(near, obstacle_risk_exact(at(0.9), only, cfg), rtol=1e-9)
+    assert np.all(near > 0) and np.all(near < obstacle_risk_exact(at(0.75), only, cfg))
+    assert standing_risk(only, cfg, o.model_copy(update={"standing_risk_shift": 0.0})) is None
+    others = dataclasses.replace(data, obs_mean=data.obs_mean[1:], obs_cov=data.obs_cov[1:],
+                                 obs_radius=data.obs_radius[1:])
+    assert standing_risk(others, cfg, o) is None
+
+
+def test_a_person_standing_by_the_route_near_the_goal_no_longer_parks_the_robot_short():
+    """A person stands 0.6 m short of the goal and 0.3 m beside the straight route to it. Planning from 1.5 m
+    away, each step applying the plan's first state: with the paper's risk for everyone (shift 0) the risk
+    ring around the person keeps the robot more than 1 m short of the goal; with the default shift it ends
+    within 0.5 m of the goal, never touching the person."""
+    person = np.array([5.45, 0.3])
+    end = {}
+    for shift in (0.0, 0.15):
+        cfg = planner_config({}, solver={"standing_risk_shift": shift})
+        x = np.array([4.5, 0.4, 0.0, 0.0, 0.0])
+        solver = LatticeSolver(cfg)
+        for _ in range(60):
+            data = _data(cfg, [_walker(cfg, tuple(person), (0.0, 0.0))], x0=tuple(x), goal=(6.0, 0.0))
+            x = solver.solve(data, cold_guess(data, cfg)).states[1]
+            assert np.hypot(*(x[:2] - person)) > 2 * cfg.robot_radius + 0.1
+        end[shift] = float(np.hypot(x[0] - 6.0, x[1]))
+    assert end[0.0] > 1.0 and end[0.15] < 0.5, end
