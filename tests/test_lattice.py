@@ -187,8 +187,8 @@ def test_speed_slack_weighs_each_steps_moving_slack_by_the_robots_speed(k: float
     u = np.stack([rng.uniform([0.0, -1.5], [1.25, 1.5], (base.prediction_horizon, 2)) for _ in range(6)])
     u[0] = 0.0  # a plan that stays put: the walker reaches it, a slack at zero speed
     plain, weighted = LatticeSolver(base), LatticeSolver(cfg)
-    x0, c0, _ = plain._score(u.copy(), data, None)
-    x1, c1, _ = weighted._score(u.copy(), data, None)
+    x0, c0, _, _ = plain._score(u.copy(), data, None)
+    x1, c1, _, _ = weighted._score(u.copy(), data, None)
     np.testing.assert_array_equal(x0, x1)
     s = safety_violation(x0, data, base, split=True)[..., 0] * plain.profile[None, :]
     extra = base.risk.slack_weight * (s * k * np.abs(x0[:, 1:, 3]) / base.v_max).sum(axis=1)
@@ -228,7 +228,7 @@ def test_a_plan_that_touches_a_person_sooner_ranks_below_one_that_touches_later(
     data = dataclasses.replace(data, static_xy=rng.uniform(-2, 3, (2, 2)), static_radius=np.full(2, 0.2))
     u = np.stack([rng.uniform([0.0, -1.5], [1.25, 1.5], (cfg.prediction_horizon, 2)) for _ in range(12)])
     solver = LatticeSolver(cfg)
-    x, cost, rank = solver._score(u, data, None)
+    x, cost, _, rank = solver._score(u, data, None)
     steps = min(cfg.prediction_horizon, round(contact / cfg.dt))
     first = _contacts(x, data, cfg, steps)
     np.testing.assert_allclose(rank - cost, 1e9 * (steps - first), rtol=0, atol=1e-3 * 1e9)
@@ -251,7 +251,7 @@ def test_a_closing_crowd_gets_the_plan_that_touches_last():
     scored = hypotheses(data, cfg, solver.options)
     steps = round(solver.options.contact_time / cfg.dt)
     lattice = manoeuvres(data.x0, data.goal, cfg, solver.options)
-    x, _, _ = solver._score(lattice, scored, None)
+    x, _, _, _ = solver._score(lattice, scored, None)
     best_lattice = _contacts(x, scored, cfg, steps).max()
     assert best_lattice < steps  # every lattice plan touches someone within contact_time
     assert _contacts(out.states[None], scored, cfg, steps)[0] >= best_lattice

@@ -226,9 +226,8 @@ class LatticeOptions(SolverOptions):
     # plan that touches later or never (then the cost decides); 0: the cost alone
     contact_time: NonNegFloat = 1.0
     # m: the collision risk (23) of a person standing (slower than 0.1 m/s) by the goal (their disc within 1 m of
-    # it) counts from this much closer (their
-    # safe distance d_safe of (22) in the risk term reduced by it; the safety constraint keeps it), so that a goal
-    # next to someone standing can be reached; 0: the paper's risk for everyone
+    # it) counts from this much closer (their safe distance d_safe of (22) in the risk term reduced by it; the
+    # safety constraint keeps it), so that the goal can be reached; 0: the paper's risk for everyone
     standing_risk_shift: NonNegFloat = 0.15
     seed: int = 0
 

@@ -79,6 +79,13 @@ _BY_GOAL = 1.0  # m: a standing person whose disc comes this close to the goal h
 _CONTACT_RANK = 1e9  # rank cost per step of the contact look-ahead lost to a predicted contact (above any cost)
 
 
+def _motion(mean: FloatArray, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Each obstacle's position now, velocity and speed, (J, 2), (J, 2), (J,), from its predicted means
+    (J, N, 2) (the first step's displacement; standing when N < 2)."""
+    v0 = (mean[:, 1] - mean[:, 0]) / dt if mean.shape[1] >= 2 else np.zeros((mean.shape[0], 2))
+    return mean[:, 0] - v0 * dt, v0, np.hypot(v0[:, 0], v0[:, 1])
+
+
 def hypotheses(data: ProblemData, cfg: PlannerConfig, options: LatticeOptions) -> ProblemData:
     """The problem the crowd solver scores: the covariances bounded (margin <= ``inflation_cap``) and, with
     ``stop_time`` > 0, each moving obstacle once more as stopping (see the module)."""
@@ -88,8 +95,7 @@ def hypotheses(data: ProblemData, cfg: PlannerConfig, options: LatticeOptions) -
     r = cfg.risk
     k = max(float(chance_quantile(r.chance_epsilon)) if r.constraint == "chance" else 0.0, float(r.k_sigma))
     dt = cfg.dt
-    v0 = (mean[:, 1] - mean[:, 0]) / dt if mean.shape[1] >= 2 else np.zeros((mean.shape[0], 2))  # (J, 2)
-    speed = np.hypot(v0[:, 0], v0[:, 1])
+    p0, v0, speed = _motion(mean, dt)
     if k > 0:
         # the cap of a standing person's margin is standing_cap, of one walking at _WALKING or faster inflation_cap
         cap = options.standing_cap + (options.inflation_cap - options.standing_cap) * np.minimum(1.0, speed / _WALKING)
@@ -98,7 +104,6 @@ def hypotheses(data: ProblemData, cfg: PlannerConfig, options: LatticeOptions) -
     if options.stop_time > 0 and mean.shape[1] >= 2:
         moving = speed > _MOVING
         if moving.any():
-            p0 = mean[:, 0] - v0 * dt  # the position now
             t = dt * np.arange(1, mean.shape[1] + 1)
             reach = options.stop_time * (1.0 - np.exp(-t / options.stop_time))  # (N,)
             stop_mean = p0[moving, None, :] + v0[moving, None, :] * reach[None, :, None]
@@ -117,11 +122,9 @@ def standing_risk(scored: ProblemData, cfg: PlannerConfig, options: LatticeOptio
     mean = np.asarray(scored.obs_mean)
     if options.standing_risk_shift <= 0 or scored.num_obstacles == 0 or mean.shape[1] < 2:
         return None
-    v0 = (mean[:, 1] - mean[:, 0]) / cfg.dt
-    p0 = mean[:, 0] - v0 * cfg.dt
+    p0, _, speed = _motion(mean, cfg.dt)
     to_goal = np.hypot(p0[:, 0] - scored.goal[0], p0[:, 1] - scored.goal[1])
-    by_goal = to_goal <= _BY_GOAL + np.asarray(scored.obs_radius)
-    standing = (np.hypot(v0[:, 0], v0[:, 1]) <= _MOVING) & by_goal
+    standing = (speed <= _MOVING) & (to_goal <= _BY_GOAL + np.asarray(scored.obs_radius))
     if not standing.any():
         return None
     radius = np.asarray(scored.obs_radius, dtype=float) - np.where(standing, options.standing_risk_shift, 0.0)
@@ -238,10 +241,10 @@ class LatticeSolver(NothingToCompile):
         first_contacts(x, data, c.robot_radius, 1)
 
     def _score(self, u: FloatArray, data: ProblemData, table: MapRiskTable | None,
-               costed: ProblemData | None = None) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Project and roll out u (B, N, 2) in place; its states (B, N+1, 5), costs (B,) (inf if not finite) and
-        ranks (B,): the cost plus ``_CONTACT_RANK`` per step of the contact look-ahead lost to a contact. The
-        slacks and contacts are of ``data``, the cost terms of ``costed`` (default ``data``)."""
+               costed: ProblemData | None = None) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Project and roll out u (B, N, 2) in place; its states (B, N+1, 5), costs (B,) (inf if not finite),
+        the steps of the contact look-ahead lost to a contact (B,) and ranks (B,): the cost plus ``_CONTACT_RANK``
+        per lost step. The slacks and contacts are of ``data``, the cost terms of ``costed`` (default ``data``)."""
         x = np.empty((u.shape[0], self.n + 1, 5))
         c = self.cfg
         _rollouts(u, frozen(data.x0), x, c.dt, c.tau_v, c.tau_w,
@@ -252,7 +255,8 @@ class LatticeSolver(NothingToCompile):
         terms = evaluate_costs(x, u, data if costed is None else costed, self.cfg, table, slacks)
         total = np.asarray(sum(terms.values()), dtype=float)
         total = np.where(np.isfinite(total), total, np.inf)
-        return x, total, np.asarray(total + _CONTACT_RANK * self._contact_steps_lost(x, data), dtype=float)
+        lost = self._contact_steps_lost(x, data)
+        return x, total, lost, np.asarray(total + _CONTACT_RANK * lost, dtype=float)
 
     def _contact_steps_lost(self, x: FloatArray, data: ProblemData) -> FloatArray:
         """For rollouts x (B, N+1, 5): how many of the first ``contact_time`` s come at or after the rollout's
@@ -276,7 +280,7 @@ class LatticeSolver(NothingToCompile):
         labels = ["warm start", "brake"] + ["lattice"] * len(lattice)
         u = np.concatenate([np.asarray(guess.controls, dtype=float)[None], brake, lattice])
         t_score = time.perf_counter()
-        x, cost, rank = self._score(u, scored, table, costed)
+        x, cost, _, rank = self._score(u, scored, table, costed)
         now = time.perf_counter()
         lattice_ms = (now - t0) * 1e3
         # a round scores o.samples + 1 sequences: at least as long as that share of the lattice's scoring in this
@@ -298,7 +302,7 @@ class LatticeSolver(NothingToCompile):
             noise = self.rng.standard_normal((o.samples, self.interp.shape[1], 2)) * self.sigma
             samples = nominal[None] + np.einsum("nk,bkc->bnc", self.interp, noise)
             samples[0] = nominal
-            xs, cs, rs = self._score(samples, scored, table, costed)
+            xs, cs, lost, rs = self._score(samples, scored, table, costed)
             finite = np.isfinite(cs)
             if not finite.any():
                 break
@@ -307,14 +311,14 @@ class LatticeSolver(NothingToCompile):
                 best_u, best_x, how = samples[k].copy(), xs[k].copy(), "mppi"
                 best_j, best_r = float(cs[k]), float(rs[k])
             # the weights: the samples of the best contact tier (the cost within it)
-            cs = np.where(rs - cs < float(rs[k] - cs[k]) + 0.5 * _CONTACT_RANK, cs, np.inf)
+            cs = np.where(lost <= lost[k], cs, np.inf)
             finite = np.isfinite(cs)
             c = cs[finite]
             elite = np.partition(c, min(len(c) - 1, max(1, len(c) // 10)))
             lam = o.temperature * max(float(elite[min(len(c) - 1, max(1, len(c) // 10))] - c.min()), 1e-9)
             wts = np.where(finite, np.exp(-(cs - c.min()) / lam), 0.0)
             mean_u = np.tensordot(wts / wts.sum(), samples, axes=1)[None]
-            mx, mc, mr = self._score(mean_u, scored, table, costed)
+            mx, mc, _, mr = self._score(mean_u, scored, table, costed)
             if mr[0] < best_r:
                 best_u, best_x, how = mean_u[0].copy(), mx[0].copy(), "mppi mean"
                 best_j, best_r = float(mc[0]), float(mr[0])
