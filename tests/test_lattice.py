@@ -106,6 +106,42 @@ def test_the_lattice_holds_arcs_turns_and_a_stop_at_the_goal():
     assert back[:, :, 0].min() == -0.5  # reversing arcs where v_min < 0 allows them
 
 
+def _goal_law(x0: np.ndarray, goal: np.ndarray, cfg: PlannerConfig, gain: float, top: float) -> np.ndarray:
+    """The goal-seeking law of the lattice written out in plain Python: w_cmd = gain * heading error within
+    the reach of the angular-acceleration limit, v_cmd = min(top, dist / (tau_v + dt)) cos^2 of the error."""
+    dt, span = cfg.dt, cfg.tau_w * cfg.angular_accel_max
+    X, Y, psi, v, w = (float(c) for c in x0)
+    u = np.zeros((cfg.prediction_horizon, 2))
+    for i in range(cfg.prediction_horizon):
+        dx, dy = goal[0] - X, goal[1] - Y
+        dist = math.hypot(dx, dy)
+        bearing = math.atan2(dy, dx) - psi
+        err = 0.0 if dist < 1e-3 else math.atan2(math.sin(bearing), math.cos(bearing))
+        vc = min(max(min(top, dist / (cfg.tau_v + dt)) * max(0.0, math.cos(err)) ** 2, max(cfg.v_min, 0.0)),
+                 cfg.v_max)
+        wc = min(max(gain * err, -cfg.w_max, w - span), cfg.w_max, w + span)
+        u[i] = vc, wc
+        X, Y, psi = X + dt * v * math.cos(psi), Y + dt * v * math.sin(psi), psi + dt * w
+        v, w = v + dt * (vc - v) / cfg.tau_v, w + dt * (wc - w) / cfg.tau_w
+    return u
+
+
+@given(x=st.tuples(st.floats(-6, 6), st.floats(-6, 6), st.floats(-7, 7), st.floats(0, 1), st.floats(-1, 1)),
+       goal=st.tuples(st.floats(-6, 6), st.floats(-6, 6)))
+@settings(max_examples=60, deadline=None)
+def test_the_goal_seeking_candidates_follow_the_tracking_law(x: tuple[float, ...], goal: tuple[float, float]):
+    cfg = PlannerConfig()
+    o = solver_options(cfg, LatticeOptions)
+    x0 = np.array([x[0], x[1], x[2], x[3] * cfg.v_max, x[4] * cfg.w_max])
+    g = np.array(goal)
+    u = manoeuvres(x0, g, cfg, o)[-2 * len(o.goal_gains):]  # the goal-seeking candidates come last
+    want = np.stack([_goal_law(x0, g, cfg, gain, top) for gain in o.goal_gains
+                     for top in (cfg.v_max, 0.5 * cfg.v_max)])
+    np.testing.assert_allclose(u, want, rtol=0, atol=1e-9)
+    assert np.all(u[..., 0] >= 0) and np.all(u[..., 0] <= cfg.v_max + 1e-12)
+    assert np.all(np.abs(u[..., 1]) <= cfg.w_max + 1e-12)
+
+
 @given(seed=st.integers(0, 10_000), obstacles=st.integers(0, 6))
 @settings(max_examples=12, deadline=None)
 def test_plans_are_dynamically_feasible_within_the_limits(seed: int, obstacles: int):

@@ -168,28 +168,42 @@ def manoeuvres(x0: FloatArray, goal: FloatArray, cfg: PlannerConfig, options: La
 def _goal_seeking(x0: FloatArray, goal: FloatArray, cfg: PlannerConfig, options: LatticeOptions) -> list[FloatArray]:
     """Command sequences of a heading-tracking law toward ``goal`` that arrive at rest: w_cmd = gain * heading
     error, v_cmd = the speed from which the lag of (4) stops within the remaining distance, slowed while the
-    heading error is large; one sequence per gain and top speed."""
-    n, dt = cfg.prediction_horizon, cfg.dt
-    out = []
-    span = cfg.tau_w * cfg.angular_accel_max
-    for gain in options.goal_gains:
-        for top in (cfg.v_max, 0.5 * cfg.v_max):
-            X, Y, psi, v, w = (float(c) for c in x0)
-            u = np.zeros((n, 2))
+    heading error is large; one sequence per gain and top speed (``_track_goal``)."""
+    gains = np.asarray(options.goal_gains, dtype=float)
+    tops = np.array([cfg.v_max, 0.5 * cfg.v_max])
+    out = np.empty((len(gains) * len(tops), cfg.prediction_horizon, 2))
+    _track_goal(np.ascontiguousarray(x0, dtype=float), np.ascontiguousarray(goal[:2], dtype=float), gains, tops,
+                cfg.dt, cfg.tau_v, cfg.tau_w, cfg.tau_w * cfg.angular_accel_max, cfg.v_min, cfg.v_max, cfg.w_max, out)
+    return list(out)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _track_goal(x0: np.ndarray, goal: np.ndarray, gains: np.ndarray, tops: np.ndarray, dt: float, tau_v: float,
+                tau_w: float, span: float, v_min: float, v_max: float, w_max: float,
+                out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The goal-seeking law of ``_goal_seeking`` from x0 for each (gain, top speed), into out (G * T, N, 2),
+    simulated through the model (4) (the commands lie within the limits (28) already)."""
+    n = out.shape[1]
+    b = 0
+    for gain in gains:
+        for top in tops:
+            X, Y, psi, v, w = x0[0], x0[1], x0[2], x0[3], x0[4]
             for i in range(n):
                 dx, dy = goal[0] - X, goal[1] - Y
-                dist = math.hypot(dx, dy)
-                err = math.atan2(math.sin(math.atan2(dy, dx) - psi), math.cos(math.atan2(dy, dx) - psi))
+                dist = math.sqrt(dx * dx + dy * dy)
+                bearing = math.atan2(dy, dx) - psi
+                err = math.atan2(math.sin(bearing), math.cos(bearing))
                 if dist < 1e-3:
                     err = 0.0
-                vc = min(top, dist / (cfg.tau_v + dt)) * max(0.0, math.cos(err)) ** 2
-                vc = min(max(vc, max(cfg.v_min, 0.0)), cfg.v_max)
-                wc = min(max(gain * err, -cfg.w_max, w - span), cfg.w_max, w + span)
-                u[i] = vc, wc
+                c = max(0.0, math.cos(err))
+                vc = min(top, dist / (tau_v + dt)) * (c * c)
+                vc = min(max(vc, max(v_min, 0.0)), v_max)
+                wc = min(max(gain * err, -w_max, w - span), w_max, w + span)
+                out[b, i, 0] = vc
+                out[b, i, 1] = wc
                 X, Y, psi = X + dt * v * math.cos(psi), Y + dt * v * math.sin(psi), psi + dt * w
-                v, w = v + dt * (vc - v) / cfg.tau_v, w + dt * (wc - w) / cfg.tau_w
-            out.append(u)
-    return out
+                v, w = v + dt * (vc - v) / tau_v, w + dt * (wc - w) / tau_w
+            b += 1
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -239,6 +253,7 @@ class LatticeSolver(NothingToCompile):
                            obs_cov=np.broadcast_to(np.eye(2), (1, self.n, 2, 2)).copy(), obs_radius=np.ones(1),
                            static_xy=np.zeros((1, 2)), static_radius=np.ones(1))
         first_contacts(x, data, c.robot_radius, 1)
+        _goal_seeking(np.zeros(5), np.ones(2), c, self.options)
 
     def _score(self, u: FloatArray, data: ProblemData, table: MapRiskTable | None,
                costed: ProblemData | None = None) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -300,7 +315,7 @@ class LatticeSolver(NothingToCompile):
                 break
             iters = it + 1
             noise = self.rng.standard_normal((o.samples, self.interp.shape[1], 2)) * self.sigma
-            samples = nominal[None] + np.einsum("nk,bkc->bnc", self.interp, noise)
+            samples = nominal[None] + np.matmul(self.interp, noise)  # (N, K) @ (S, K, 2): (S, N, 2)
             samples[0] = nominal
             xs, cs, lost, rs = self._score(samples, scored, table, costed)
             finite = np.isfinite(cs)
