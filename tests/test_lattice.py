@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 
 import numpy as np
 import pytest
@@ -17,7 +18,15 @@ from riskmpc.model.dynamics import UnicycleParams, rollout
 from riskmpc.planning.problem import ProblemData
 from riskmpc.planning.risk import chance_quantile, obstacle_risk_exact, safety_violation
 from riskmpc.planning.solvers import cold_guess, make_solver
-from riskmpc.planning.solvers.lattice import LatticeSolver, hypotheses, manoeuvres, safety_profile, standing_risk
+from riskmpc.planning.solvers import lattice as lattice_module
+from riskmpc.planning.solvers.lattice import (
+    LatticeSolver,
+    hypotheses,
+    manoeuvres,
+    safety_profile,
+    standing_risk,
+    within_reach,
+)
 from tests.helpers import problem
 
 
@@ -342,3 +351,60 @@ def test_a_person_standing_by_the_route_near_the_goal_no_longer_parks_the_robot_
             assert np.hypot(*(x[:2] - person)) > 2 * cfg.robot_radius + 0.1
         end[shift] = float(np.hypot(x[0] - 6.0, x[1]))
     assert end[0.0] > 1.0 and end[0.15] < 0.5, end
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), speed=st.floats(0.0, 1.25), growth=st.sampled_from([0.0, 0.05, 0.2]))
+def test_people_out_of_reach_are_left_out_without_changing_a_number(seed: int, speed: float, growth: float):
+    """``within_reach`` drops the people whose predicted path no rollout can come near (slack, truncated risk
+    and contact exactly zero for every rollout): the solve is the same to the last bit, and the dropped rows
+    add nothing to any candidate's slack, risk or contact."""
+    cfg = PlannerConfig()
+    rng = np.random.default_rng(seed)
+    walkers = []
+    for _ in range(8):
+        r, phi = rng.uniform(0.5, 11.0), rng.uniform(-math.pi, math.pi)
+        walkers.append(_walker(cfg, (r * math.cos(phi), r * math.sin(phi)), tuple(rng.uniform(-1.2, 1.2, 2)),
+                               growth=growth))
+    data = _data(cfg, walkers, x0=(0.0, 0.0, rng.uniform(-math.pi, math.pi), speed, 0.0),
+                 goal=tuple(rng.uniform(-6, 6, 2)))
+    solver = LatticeSolver(cfg)
+    scored = hypotheses(data, cfg, solver.options)
+    keep = within_reach(scored, scored, cfg, False)
+    dropped = np.setdiff1d(np.arange(scored.num_obstacles), [] if keep is None else keep)
+    if len(dropped):
+        only = lattice_module._rows(scored, dropped)
+        u = np.concatenate([manoeuvres(data.x0, data.goal, cfg, solver.options),
+                            rng.uniform([cfg.v_min, -cfg.w_max], [cfg.v_max, cfg.w_max],
+                                        (64, cfg.prediction_horizon, 2))])
+        x = np.empty((len(u), cfg.prediction_horizon + 1, 5))
+        for b in range(len(u)):
+            x[b] = rollout(data.x0, np.clip(u[b], [cfg.v_min, -cfg.w_max], [cfg.v_max, cfg.w_max]), cfg.dt,
+                           UnicycleParams(cfg.tau_v, cfg.tau_w))
+        assert np.all(safety_violation(x, only, cfg) == 0.0)
+        assert np.all(obstacle_risk_exact(x, only, cfg) == 0.0)
+    out = solver.solve(data, cold_guess(data, cfg), time.perf_counter() + 60.0)  # every MPPI round: no clock
+    plain = LatticeSolver(cfg)
+    original = lattice_module.within_reach
+    lattice_module.within_reach = lambda *args: None
+    try:
+        ref = plain.solve(data, cold_guess(data, cfg), time.perf_counter() + 60.0)
+    finally:
+        lattice_module.within_reach = original
+    np.testing.assert_array_equal(out.controls, ref.controls)
+    np.testing.assert_array_equal(out.states, ref.states)
+    assert out.extra["cost"] == ref.extra["cost"] and out.max_slack == ref.max_slack and out.message == ref.message
+    assert out.iterations == ref.iterations == solver.options.iterations
+
+
+def test_within_reach_leaves_out_far_people_and_keeps_near_ones():
+    cfg = PlannerConfig()
+    near, far = _walker(cfg, (2.0, 0.0), (0.0, 0.0)), _walker(cfg, (15.0, 0.0), (0.5, 0.0))
+    data = hypotheses(_data(cfg, [near, far]), cfg, solver_options(cfg, LatticeOptions))
+    assert list(within_reach(data, data, cfg, False)) == [0]
+    assert within_reach(data, data, cfg, True) is None  # a map term that sums the obstacles reads them all
+    unbounded = planner_config({"risk": {"influence_distance": None}})
+    assert within_reach(data, data, unbounded, False) is None  # the paper's risk (23) is positive at any distance
+    toward = hypotheses(_data(cfg, [_walker(cfg, (9.0, 0.0), (-1.5, 0.0))]), cfg, solver_options(cfg, LatticeOptions))
+    # far now, within reach later: kept; its stopping hypothesis halts 8.4 m away, out of reach: left out
+    assert toward.num_obstacles == 2 and list(within_reach(toward, toward, cfg, False)) == [0]

@@ -49,6 +49,9 @@ scores (the plan's report still evaluates the paper's cost on the planner's pred
 The solve's time is bounded: the lattice is always scored; an MPPI round starts only if it is expected to end
 before the deadline (the planning step's, else ``max_solve_ms`` after the start of the solve), by the duration
 of the latest round measured. Braking is always a candidate, so a finite plan always exists.
+People whose predicted path no rollout of the horizon can come near (``within_reach``: their slack, truncated
+risk and contact are exactly zero for every candidate) are left out of the scoring: the same numbers, a fraction
+of the work in a large scene.
 """
 
 from __future__ import annotations
@@ -67,16 +70,17 @@ from riskmpc.model.limits import brake_speed, reach_bound
 from riskmpc.planning.costs import evaluate_costs
 from riskmpc.planning.costs.map import MapRiskTable
 from riskmpc.planning.problem import ProblemData
-from riskmpc.planning.risk import chance_quantile, first_contacts, safety_violation
+from riskmpc.planning.risk import chance_quantile, first_contacts, safe_distance, safety_violation
 from riskmpc.planning.solvers.base import Guess, NothingToCompile, SolveOutput, rollout_output
 from riskmpc.types import FloatArray
 
-__all__ = ["LatticeSolver", "hypotheses", "manoeuvres", "safety_profile", "standing_risk"]
+__all__ = ["LatticeSolver", "hypotheses", "manoeuvres", "safety_profile", "standing_risk", "within_reach"]
 
 _MOVING = 0.1  # m/s: a person slower than this is standing, no stopping hypothesis of its own
 _WALKING = 0.5  # m/s: from this speed on a person's margin may reach inflation_cap
 _BY_GOAL = 1.0  # m: a standing person whose disc comes this close to the goal has standing_risk_shift
 _CONTACT_RANK = 1e9  # rank cost per step of the contact look-ahead lost to a predicted contact (above any cost)
+_REACH_GUARD = 1e-4  # m: within_reach keeps this much beyond its bound (the kernels round, and add 1e-12 under roots)
 
 
 def _motion(mean: FloatArray, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -129,6 +133,40 @@ def standing_risk(scored: ProblemData, cfg: PlannerConfig, options: LatticeOptio
         return None
     radius = np.asarray(scored.obs_radius, dtype=float) - np.where(standing, options.standing_risk_shift, 0.0)
     return dataclasses.replace(scored, obs_radius=np.ascontiguousarray(radius))
+
+
+def within_reach(scored: ProblemData, costed: ProblemData, cfg: PlannerConfig, map_reads_obstacles: bool
+                 ) -> np.ndarray | None:
+    """The moving obstacles of ``scored`` (and the same rows of ``costed``) that any rollout from x0 can reach
+    within the horizon, or None when they all count (keep everything).
+
+    A rollout is at most i dt v_bound from p_0 after i steps (``reach_bound``). An obstacle whose predicted mean
+    at every step stays farther than that plus its safety distance and chance margin (30) (or the inflated
+    distance (25)), plus the influence distance z_c of the truncated risk (23) (on ``costed``'s radius), adds
+    exactly zero to every rollout's slack, risk and contact test: leaving it out changes no number the solver
+    ranks by, and saves its share of the work (most of a large scene's people are out of reach). With the
+    paper's unbounded risk (``influence_distance`` None), or a map term that sums the obstacles itself
+    (``map_reads_obstacles``), every obstacle counts."""
+    r = cfg.risk
+    if scored.num_obstacles == 0 or r.influence_distance is None or map_reads_obstacles:
+        return None
+    n = scored.obs_mean.shape[1]
+    reach = reach_bound(scored.x0, cfg) * cfg.dt * np.arange(1, n + 1)  # (N,): the rollout's step i = 1..N
+    gap = np.hypot(scored.obs_mean[..., 0] - scored.x0[0], scored.obs_mean[..., 1] - scored.x0[1]) - reach
+    spread = scored.sqrt_lambda * max(float(chance_quantile(r.chance_epsilon)), float(r.k_sigma))
+    safe = safe_distance(cfg.robot_radius, np.asarray(scored.obs_radius, dtype=float), r.d_margin)[:, None]
+    costed_safe = safe_distance(cfg.robot_radius, np.asarray(costed.obs_radius, dtype=float), r.d_margin)[:, None]
+    need = np.maximum(safe + spread, costed_safe + r.k_sigma * costed.sqrt_lambda + r.influence_distance)
+    need = np.maximum(need, cfg.robot_radius + np.asarray(scored.obs_radius, dtype=float)[:, None])  # contact
+    keep = ~np.all(gap > need + _REACH_GUARD, axis=1)  # NaN compares False: kept
+    return None if keep.all() else np.flatnonzero(keep)
+
+
+def _rows(data: ProblemData, keep: np.ndarray) -> ProblemData:
+    """``data`` with the moving obstacles ``keep`` only."""
+    return dataclasses.replace(data, obs_mean=np.ascontiguousarray(data.obs_mean[keep]),
+                               obs_cov=np.ascontiguousarray(data.obs_cov[keep]),
+                               obs_radius=np.ascontiguousarray(np.asarray(data.obs_radius, dtype=float)[keep]))
 
 
 def safety_profile(cfg: PlannerConfig, options: LatticeOptions) -> FloatArray:
@@ -289,6 +327,10 @@ class LatticeSolver(NothingToCompile):
         if data.occupancy is not None and cfg.weights.map > 0:
             reach = reach_bound(data.x0, cfg) * n * cfg.dt + data.occupancy.resolution
             table = MapRiskTable(data, cfg, data.x0[:2], reach, factorised=True)
+        keep = within_reach(scored, scored if costed is None else costed, cfg, table is None and cfg.weights.map > 0)
+        report = scored
+        if keep is not None:  # the rows that can change a number: the same ranks, a fraction of the work
+            scored, costed = _rows(scored, keep), None if costed is None else _rows(costed, keep)
         brake = np.zeros((1, n, 2))
         brake[0, :, 0] = brake_speed(cfg)
         lattice = manoeuvres(data.x0, data.goal, cfg, o)
@@ -339,7 +381,7 @@ class LatticeSolver(NothingToCompile):
                 best_j, best_r = float(mc[0]), float(mr[0])
             nominal = best_u
             round_s = self._round_s = self._round_seen_s = time.perf_counter() - t_round
-        return rollout_output(best_x, best_u, best_j, scored, cfg, t0=t0, message=how, iterations=iters,
+        return rollout_output(best_x, best_u, best_j, report, cfg, t0=t0, message=how, iterations=iters,
                               time_limited=time_limited,
                               extra={"rollout": True, "candidates": len(u) + iters * (o.samples + 1),
                                      "lattice_ms": lattice_ms, "round_ms": self._round_seen_s * 1e3})
