@@ -377,10 +377,8 @@ def test_people_out_of_reach_are_left_out_without_changing_a_number(seed: int, s
         u = np.concatenate([manoeuvres(data.x0, data.goal, cfg, solver.options),
                             rng.uniform([cfg.v_min, -cfg.w_max], [cfg.v_max, cfg.w_max],
                                         (64, cfg.prediction_horizon, 2))])
-        x = np.empty((len(u), cfg.prediction_horizon + 1, 5))
-        for b in range(len(u)):
-            x[b] = rollout(data.x0, np.clip(u[b], [cfg.v_min, -cfg.w_max], [cfg.v_max, cfg.w_max]), cfg.dt,
-                           UnicycleParams(cfg.tau_v, cfg.tau_w))
+        x = rollout(data.x0, np.clip(u, [cfg.v_min, -cfg.w_max], [cfg.v_max, cfg.w_max]), cfg.dt,
+                    UnicycleParams(cfg.tau_v, cfg.tau_w))
         assert np.all(safety_violation(x, only, cfg) == 0.0)
         assert np.all(obstacle_risk_exact(x, only, cfg) == 0.0)
     out = solver.solve(data, cold_guess(data, cfg), time.perf_counter() + 60.0)  # every MPPI round: no clock

@@ -137,8 +137,9 @@ def standing_risk(scored: ProblemData, cfg: PlannerConfig, options: LatticeOptio
 
 def within_reach(scored: ProblemData, costed: ProblemData, cfg: PlannerConfig, map_reads_obstacles: bool
                  ) -> np.ndarray | None:
-    """The moving obstacles of ``scored`` (and the same rows of ``costed``) that any rollout from x0 can reach
-    within the horizon, or None when they all count (keep everything).
+    """The moving obstacles of ``scored`` (and the same rows of ``costed``: ``scored`` with other radii, as
+    ``standing_risk`` makes it) that any rollout from x0 can reach within the horizon, or None when they all count
+    (keep everything).
 
     A rollout is at most i dt v_bound from p_0 after i steps (``reach_bound``). An obstacle whose predicted mean
     at every step stays farther than that plus its safety distance and chance margin (30) (or the inflated
@@ -156,7 +157,8 @@ def within_reach(scored: ProblemData, costed: ProblemData, cfg: PlannerConfig, m
     spread = scored.sqrt_lambda * max(float(chance_quantile(r.chance_epsilon)), float(r.k_sigma))
     safe = safe_distance(cfg.robot_radius, np.asarray(scored.obs_radius, dtype=float), r.d_margin)[:, None]
     costed_safe = safe_distance(cfg.robot_radius, np.asarray(costed.obs_radius, dtype=float), r.d_margin)[:, None]
-    need = np.maximum(safe + spread, costed_safe + r.k_sigma * costed.sqrt_lambda + r.influence_distance)
+    # costed differs from scored only in radii: its covariances, and so sqrt_lambda, are scored's
+    need = np.maximum(safe + spread, costed_safe + r.k_sigma * scored.sqrt_lambda + r.influence_distance)
     need = np.maximum(need, cfg.robot_radius + np.asarray(scored.obs_radius, dtype=float)[:, None])  # contact
     keep = ~np.all(gap > need + _REACH_GUARD, axis=1)  # NaN compares False: kept
     return None if keep.all() else np.flatnonzero(keep)
