@@ -55,7 +55,8 @@ def _fail(cmd: str, exc: BaseException) -> int:
 
 # --------------------------------------------------------------------------- train
 def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
-    """Register ``train``: riskmpc train --data PATH... [--sim N] [--arch gru|lstm|mlp] [--dt S]
+    """Register ``train``: riskmpc train --data PATH... [--sim N] [--crowd SUITE... [--crowd-episodes N]]
+    [--arch gru|lstm|mlp] [--dt S]
     [--obs H] [--pred N] [--epochs E] [--seed N] --out MODEL [--loss L] [--augment A] [--ensemble M]."""
     p = subparsers.add_parser(
         "train",
@@ -67,6 +68,11 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="ETH/UCY text files; 'ucy' = the six shipped UCY recordings, 'ucy:NAME[,NAME]' some of them")
     p.add_argument("--sim", type=_nonneg_int, default=0, metavar="N",
                    help="add N simulated episodes of the world's obstacle behaviours (default 0)")
+    p.add_argument("--crowd", nargs="+", default=[], metavar="SUITE",
+                   help="add episodes of these crowd suites' simulated people (riskmpc bench --list: crossing*, "
+                        "orca*, mixed; the robot invisible), seeds from 5000 on, 60 s each")
+    p.add_argument("--crowd-episodes", type=_nonneg_int, default=12, metavar="N",
+                   help="episodes per --crowd suite (default 12)")
     p.add_argument("--arch", choices=("gru", "lstm", "mlp"), default="gru", help="architecture (default gru)")
     p.add_argument("--dt", type=_positive_float, default=0.4, metavar="S", help="model time step in s (default 0.4)")
     p.add_argument("--obs", type=_positive_int, default=8, metavar="H", help="observed positions h (default 8)")
@@ -99,8 +105,8 @@ def run_train(args: argparse.Namespace) -> int:
         from riskmpc.prediction.neural.checkpoint import save_checkpoint
         from riskmpc.prediction.neural.train import TrainConfig, train_model
 
-        if not args.data and not args.sim:
-            raise ValueError("give training data: --data PATH... and/or --sim N")
+        if not args.data and not args.sim and not (args.crowd and args.crowd_episodes):
+            raise ValueError("give training data: --data PATH..., --sim N and/or --crowd SUITE...")
         if args.obs < 2:
             raise ValueError(f"--obs must be >= 2 (a displacement needs two positions), got {args.obs}")
         recs = load_recordings(args.data) if args.data else []
@@ -111,6 +117,12 @@ def run_train(args: argparse.Namespace) -> int:
             recs += simulated_recordings(
                 args.sim, dt=args.dt, steps=steps, rng=np.random.default_rng(args.seed + 1)
             )
+        if args.crowd and args.crowd_episodes:
+            from riskmpc.bench.suites import crowd_recordings, load_suite
+
+            for k, name in enumerate(args.crowd):
+                recs += crowd_recordings(load_suite(name), args.crowd_episodes, duration=60.0,
+                                         rng=np.random.default_rng([args.seed, k]))
         # windows start every ~0.4 s whatever dt: at 0.15 s stride-1 windows are near-duplicates
         stride = max(1, int(round(0.4 / args.dt)))
         cfg = TrainConfig(arch=args.arch, dt=args.dt, obs_length=args.obs, pred_length=args.pred,
@@ -148,6 +160,8 @@ def _train_argv(args: argparse.Namespace) -> list[str]:
         out += ["--data", *args.data]
     if args.sim:
         out += ["--sim", str(args.sim)]
+    if args.crowd:
+        out += ["--crowd", *args.crowd, "--crowd-episodes", str(args.crowd_episodes)]
     out += ["--arch", args.arch, "--dt", str(args.dt), "--obs", str(args.obs), "--pred", str(args.pred),
             "--epochs", str(args.epochs), "--seed", str(args.seed), "--loss", args.loss,
             "--augment", args.augment, "--ensemble", str(args.ensemble), "--out", str(args.out)]
