@@ -167,7 +167,9 @@ def test_far_obstacles_leave_the_nlp_when_the_risk_is_truncated():
     counts every obstacle)."""
     from dataclasses import replace
 
-    over = {"solver": {"codegen": False}, "risk": {"influence_distance": 0.3}, "weights": {"map": 0.0}}
+    # a budget no loaded machine reaches: both solves run to convergence, not to a time limit
+    over = {"solver": {"codegen": False, "max_solve_ms": 60_000.0}, "risk": {"influence_distance": 0.3},
+            "weights": {"map": 0.0}}
     cfg, data = problem(paper_planner_config(over), obstacles=3, static=2, seed=5, occupancy=False)
     n = cfg.prediction_horizon
     ang = np.linspace(0.0, 2.0 * np.pi, 10, endpoint=False)
