@@ -25,6 +25,7 @@ from riskmpc.planning.planner import Planner
 from riskmpc.prediction.registry import make_predictor
 from riskmpc.types import Prediction, Track
 from riskmpc.world.simulator import run_episode
+from riskmpc.world.source import step_positions
 
 
 class OraclePredictor:
@@ -66,11 +67,8 @@ def episode(args: tuple[str, int, bool]) -> str:
     if oracle:
         source = make_episode(suite, seed).obstacles
         source.reset(np.random.default_rng(seed))
-        truth = [source.positions.copy()]
-        for _ in range(scenario.steps + cfg.prediction_horizon + 1):
-            source.step()
-            truth.append(source.positions.copy())
-        predictor = OraclePredictor(predictor, np.array(truth), cfg.dt)
+        truth = step_positions(source, scenario.steps + cfg.prediction_horizon + 1)
+        predictor = OraclePredictor(predictor, truth, cfg.dt)
     log = run_episode(scenario, Planner(cfg, predictor=predictor), seed=seed, obstacles=ep.obstacles)
     return str(log.outcome)
 

@@ -1,4 +1,4 @@
-"""``bench.suites.crowd_recordings``: the simulated people of a crowd suite as recordings for training a
+"""``bench.recordings.crowd_recordings``: the simulated people of a crowd suite as recordings for training a
 predictor, and ``riskmpc train --crowd``."""
 
 from __future__ import annotations
@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from riskmpc.bench.suites import CROWD_SEED, crowd_recordings, load_suite, make_episode
+from riskmpc.bench.recordings import CROWD_SEED, crowd_recordings
+from riskmpc.bench.suites import load_suite, make_episode
 
 pytest.importorskip("rvo2")
 

@@ -118,7 +118,8 @@ def run_train(args: argparse.Namespace) -> int:
                 args.sim, dt=args.dt, steps=steps, rng=np.random.default_rng(args.seed + 1)
             )
         if args.crowd and args.crowd_episodes:
-            from riskmpc.bench.suites import crowd_recordings, load_suite
+            from riskmpc.bench.recordings import crowd_recordings
+            from riskmpc.bench.suites import load_suite
 
             for k, name in enumerate(args.crowd):
                 recs += crowd_recordings(load_suite(name), args.crowd_episodes, duration=60.0,

@@ -39,7 +39,7 @@ from pydantic import TypeAdapter
 
 from riskmpc import checks
 from riskmpc.types import FloatArray, wrap_angle
-from riskmpc.world.source import PointObstacles
+from riskmpc.world.source import PointObstacles, step_positions
 from riskmpc.world.spec import (
     ConstantVelocityMover,
     MovingObstacle,
@@ -391,13 +391,7 @@ def sample_trajectories(
     (steps + 1, J, 2) in m; row 0 is t = 0, row k is t = k * dt. For making training trajectories."""
     if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 0:
         raise ValueError(f"steps must be a non-negative integer, got {steps!r}")
-    obstacles = MovingObstacles(specs, world_size, border, dt, rng)
-    out = np.empty((int(steps) + 1, obstacles.num_obstacles, 2))
-    out[0] = obstacles.positions
-    for k in range(1, int(steps) + 1):
-        obstacles.step()
-        out[k] = obstacles._pos
-    return out
+    return step_positions(MovingObstacles(specs, world_size, border, dt, rng), int(steps))
 
 
 # ---------------------------------------------------------------------- validation helpers

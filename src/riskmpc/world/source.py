@@ -4,9 +4,24 @@ replayed recordings): the world reads ``positions`` (J, 2) with NaN rows for abs
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
+
 from riskmpc.types import FloatArray
 
-__all__ = ["ObstacleSource", "PointObstacles"]
+__all__ = ["ObstacleSource", "PointObstacles", "step_positions"]
+
+
+def step_positions(source: Any, steps: int) -> FloatArray:
+    """The positions of ``source`` (anything with ``positions`` (J, 2) and ``step()``) now and after each of
+    ``steps`` steps, (steps + 1, J, 2) in m: row 0 is its current state, row k after k steps."""
+    out = np.empty((int(steps) + 1, *np.shape(source.positions)))
+    out[0] = source.positions
+    for k in range(1, int(steps) + 1):
+        source.step()
+        out[k] = source.positions
+    return out
 
 
 class ObstacleSource:
