@@ -327,6 +327,37 @@ def test_summary_on_a_small_fixed_set():
     json.dumps(s)  # JSON-ready
 
 
+def _paired_rows(report, ref):
+    """The rows ("vs" planner -> success cell) of the report's paired table of ``ref``."""
+    head = f"## Paired differences: `{ref}` minus each other planner"
+    assert report.count(head) == 1
+    rows = report.split(head, 1)[1].split("\n## ", 1)[0].splitlines()
+    return {r.split(" | ")[0].lstrip("| "): r.split(" | ")[2] for r in rows if r.startswith("| ") and " | " in r
+            and not r.startswith("| vs ")}
+
+
+def test_report_pairs_each_riskmpc_planner_with_every_other():
+    from riskmpc.bench.report import format_markdown
+
+    outcomes = {"mpc-cv": ["reached", "reached", "reached", "collision"],
+                "mpc-neural": ["reached", "collision", "collision", "collision"],
+                "orca": ["collision", "collision", "reached", "collision"]}
+    recs = [_rec(p, i, o) for p, os in outcomes.items() for i, o in enumerate(os)]
+    planners = ["mpc-cv", "mpc-neural", "orca"]
+    md = format_markdown(summarize(recs, planners, suite="s"))
+    neural, cv = _paired_rows(md, "mpc-neural"), _paired_rows(md, "mpc-cv")
+    # success of mpc-neural minus mpc-cv over the 4 seeds: (0 - 0 - 1 - 1 + 0) -> -2 / 4 = -50 points
+    assert neural["mpc-cv"].startswith("-50") and cv["mpc-neural"].startswith("+50")
+    # mpc-cv minus orca: (1 - 0) + (1 - 0) + (1 - 1) + 0 = 2 of 4
+    assert cv["orca"].startswith("+50") and neural["orca"].startswith("+0")
+    assert md.index("`mpc-neural` minus") < md.index("`mpc-cv` minus")
+    assert "`orca` minus" not in md
+    # without a riskmpc planner the first one is the reference
+    md = format_markdown(summarize([r for r in recs if r.planner == "orca"] + [_rec("dwa", 0, "reached")],
+                                   ["orca", "dwa"], suite="s"))
+    assert _paired_rows(md, "orca")["dwa"].startswith("-100")
+
+
 # --------------------------------------------------------------------------- command line and report
 def test_cli_bench_json_and_report(tmp_path, capsys):
     import matplotlib

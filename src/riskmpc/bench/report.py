@@ -4,8 +4,9 @@ Files written into the output folder:
 
 * ``summary.json`` -- ``riskmpc.bench.stats.summarize`` (rates with Wilson intervals, metric means with
   bootstrap intervals, paired differences, optional breakdown).
-* ``report.md`` -- the tables: outcome rates; metric means; paired differences against a reference planner
-  (``mpc-neural`` when it ran, else the first planner); the breakdown (e.g. by number of movers).
+* ``report.md`` -- the tables: outcome rates; metric means; paired differences of each reference planner
+  against every other one (the riskmpc planners that ran, ``mpc-neural`` first, or else the first planner);
+  the breakdown (e.g. by number of movers).
 * ``rates.png`` -- success / collision / timeout rates per planner with their 95 % intervals.
 * ``metrics.png`` -- per-episode distributions (box plots) of the metrics, per planner.
 * ``trajectories_<planner>.png`` -- the saved example episodes of each planner (Fig. 4 of
@@ -70,11 +71,13 @@ def _mean(m: dict[str, Any], signed: bool = False) -> str:
     return f"{_num(m['mean'], fmt)} [{_num(lo, fmt)}, {_num(hi, fmt)}]"
 
 
-def _reference(planners: Sequence[str]) -> str:
-    for p in planners:
-        if p.startswith("mpc-neural"):
-            return p
-    return planners[0]
+def _references(planners: Sequence[str]) -> list[str]:
+    """The planners the report compares with every other one: the riskmpc MPC planners that ran (the paper's
+    method ``mpc-neural`` first, then the others, e.g. the default ``mpc-cv``), or else the first planner."""
+    mpc = [p for p in planners if p.startswith("mpc-")]
+    if not mpc:
+        return [planners[0]]
+    return [p for p in mpc if p.startswith("mpc-neural")] + [p for p in mpc if not p.startswith("mpc-neural")]
 
 
 def format_markdown(summary: dict[str, Any], suite_description: str = "") -> str:
@@ -111,8 +114,7 @@ def format_markdown(summary: dict[str, Any], suite_description: str = "") -> str
         ms = summary["planners"][p]["metrics"]
         lines.append(f"| {p} | " + " | ".join(_mean(ms[k]) for k in METRICS) + " |")
     pairs = summary.get("paired", [])
-    if pairs:
-        ref = _reference(planners)
+    for ref in _references(planners) if pairs else []:
         lines += [
             "",
             f"## Paired differences: `{ref}` minus each other planner (common seeds, {conf} % bootstrap)",
