@@ -135,8 +135,9 @@ def test_numpy_ensemble_predicts_like_its_members(arch: str, members: int, layer
 
 
 def test_numpy_ensemble_masked_neighbours_and_large_batches() -> None:
-    """A masked-out neighbour never reaches the output (NaN padding included, as torch's masked_fill), and a
-    batch above ``rows_single_thread`` runs under a one-thread BLAS limit with the same numbers."""
+    """A masked-out neighbour never reaches the output (NaN padding included, as torch's masked_fill), in the
+    compiled forward pass and in NumPy; and in NumPy a batch above ``rows_single_thread`` runs under a
+    one-thread BLAS limit with the same numbers."""
     import threadpoolctl
 
     from riskmpc.prediction.neural import inference
@@ -156,6 +157,12 @@ def test_numpy_ensemble_masked_neighbours_and_large_batches() -> None:
     np.testing.assert_array_equal(got[0], ref[0])
     want = model.predict(torch.as_tensor(x), torch.as_tensor(padded), torch.as_tensor(mask))
     np.testing.assert_allclose(got[0], want[0].numpy(), rtol=1e-5, atol=1e-5)
+    assert fast.fused  # a GRU: the compiled forward pass; the rest of this test is about the NumPy one
+    fast.fused = False
+    in_numpy = fast.predict(x, padded, mask)
+    assert np.all(np.isfinite(in_numpy[0])) and np.all(np.isfinite(in_numpy[1]))
+    np.testing.assert_allclose(in_numpy[0], got[0], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(in_numpy[1], got[1], rtol=1e-5, atol=1e-8)
     # 16 units, 4 neighbours: the social layer (4 rows x 16 x 16 per obstacle) limits a call to 255 obstacles
     assert fast.rows_single_thread == (2**18 - 1) // (4 * 16 * 16)
     fast.rows_single_thread = 10
@@ -204,6 +211,16 @@ def test_numpy_ensemble_masked_neighbours_and_large_batches() -> None:
         for w in workers:
             w.join()
         assert len(outs) == 40 and all(np.array_equal(o, big[0]) for o in outs)
+        assert threads() == before and inference._limit_depth == 0
+        # the compiled pass (no BLAS, no limit) from two threads at once: the same numbers every time
+        fast.fused = True
+        outs.clear()
+        workers = [threading.Thread(target=work) for _ in range(2)]
+        for w in workers:
+            w.start()
+        for w in workers:
+            w.join()
+        assert len(outs) == 40 and all(np.array_equal(o, got[0]) for o in outs)
         assert threads() == before and inference._limit_depth == 0
 
 

@@ -354,3 +354,113 @@ def test_leave_one_out_table_shows_raw_and_online_coverage(tmp_path: Path) -> No
                      "calibration": {"scales": [1.0] * 12}})
     with pytest.raises(ValueError, match="has seen crowds_zara01"):
         leave_one_out(["crowds_zara01"], checkpoints=tmp_path, progress=False)
+
+
+def test_window_quantile_by_selection_is_the_sorted_windows() -> None:
+    """The window's k-th smallest score by selection is np.sort's (ties, NaN ranked last, any k)."""
+    from riskmpc.prediction.online import _kth_smallest
+
+    rng = np.random.default_rng(5)
+    for trial in range(3000):
+        n = int(rng.integers(1, 80))
+        a = rng.integers(0, 6, n).astype(float) if trial % 2 else rng.chisquare(2, n)
+        if trial % 7 == 0:
+            a[rng.random(n) < 0.3] = np.nan
+        k = int(rng.integers(0, n))
+        want, got = np.sort(a)[k], _kth_smallest(a.copy(), k)
+        assert (np.isnan(want) and np.isnan(got)) or want == got, (a, k)
+
+
+def _brute_force_scores(calls: list[tuple[list[Track], Prediction, float | None]], q: float
+                        ) -> tuple[dict[tuple[str, int], int], dict[tuple[str, int], int]]:
+    """The scoring rule of the module docstring, step 1, written out: every issued prediction (a track id, the
+    time it was made, a step) is scored at the first later call whose observation of that track reaches its
+    target, unless the target is older than the second-to-last stamp; an id absent from a call or whose
+    history restarts loses its pending predictions. Returns the scores and misses per (source, step) at the
+    scale 1 (the layer's before ``min_scores`` scores, without ACI steps)."""
+    pending: list[dict] = []  # the predictions not yet scored or dropped
+    last_seen: dict[int, float] = {}
+    scored: dict[tuple[str, int], int] = {}
+    misses: dict[tuple[str, int], int] = {}
+    for tracks, pred, now in calls:
+        ids = {tr.id for tr in tracks}
+        by_id = {tr.id: tr for tr in tracks}
+        pending = [p for p in pending if p["id"] in ids]
+        for tr in tracks:
+            first = float(tr.times[0])
+            if tr.id in last_seen and len(tr) > 1 and first > last_seen[tr.id] + 1e-9 * max(1.0, abs(first)):
+                pending = [p for p in pending if p["id"] != tr.id]
+            last_seen[tr.id] = float(tr.times[-1])
+        tol = 1e-3 * pred.dt
+        keep = []
+        for p in pending:
+            tr = by_id[p["id"]]
+            last, prev = float(tr.times[-1]), float(tr.times[-2] if len(tr) > 1 else tr.times[-1])
+            if not p["target"] <= last + tol:
+                keep.append(p)
+                continue
+            if not p["target"] >= prev - tol:
+                continue
+            p0, p1 = (tr.positions[-2] if len(tr) > 1 else tr.positions[-1]), tr.positions[-1]
+            span = last - prev
+            w = min(max((p["target"] - prev) / (span if span > 0 else 1.0), 0.0), 1.0)
+            e = p0 + w * (p1 - p0) - p["mean"]
+            d2 = max(float(e @ np.linalg.solve(p["cov"], e)), 0.0)
+            key = (p["source"], p["step"])
+            scored[key] = scored.get(key, 0) + 1
+            misses[key] = misses.get(key, 0) + int(d2 > q)
+        pending = keep
+        for j, tr in enumerate(tracks):
+            made = float(now) if now is not None else float(tr.times[-1])
+            for i in range(pred.horizon):
+                pending.append({"id": tr.id, "target": made + pred.dt * (i + 1), "step": i,
+                                "mean": np.asarray(pred.mean[j, i]), "cov": np.asarray(pred.cov[j, i]),
+                                "source": pred.sources[j]})
+    return scored, misses
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_scoring_follows_the_rule_on_irregular_streams(seed: int) -> None:
+    """Late and skipped calls (several predictions of a track due at once), jittered stamps, ``now`` given or
+    not, ids that vanish, return, restart or change order, one-point tracks: the layer scores exactly the
+    predictions the rule says, with the same distances (the compiled search stops at a buffered call's first
+    step not yet observed; this checks it loses none)."""
+    rng = np.random.default_rng(seed)
+    horizon, dt = int(rng.integers(1, 5)), 0.5
+    layer = OnlineCalibration(level=0.9, gamma=0.0, min_scores=10**6, young_points=1)
+    q = chi2_2dof_quantile(0.9)
+    ids, start, nxt, t = [0, 1, 2], {0: 0.0, 1: 0.0, 2: 0.0}, 3, 0.0
+    calls: list[tuple[list[Track], Prediction, float | None]] = []
+    for _ in range(40):
+        t += dt * float(rng.choice([1.0, 1.0, 1.0, 2.0, 3.0, 0.9, 1.1]))
+        if rng.random() < 0.1 and len(ids) > 1:
+            ids.pop(int(rng.integers(len(ids))))
+        if rng.random() < 0.15:
+            ids.append(nxt if rng.random() < 0.7 else 0)
+            start[ids[-1]] = t
+            nxt += 1
+            ids = list(dict.fromkeys(ids))
+        if rng.random() < 0.1:
+            rng.shuffle(ids)
+        tracks = []
+        for i in ids:
+            times = np.arange(start[i], t + 1e-9, dt / 2)[-5:] + rng.uniform(0.0, 0.01)
+            tracks.append(Track(id=i, times=times, positions=np.c_[np.sin(times + i), 0.3 * times * i]
+                                + rng.normal(0, 0.05, (times.size, 2))))
+        j = len(tracks)
+        mean = np.array([tr.positions[-1] for tr in tracks])[:, None, :] + rng.normal(0, 0.2, (j, horizon, 2))
+        cov = np.tile(np.eye(2), (j, horizon, 1, 1)) * rng.uniform(0.01, 0.1, (j, horizon, 1, 1))
+        pred = Prediction(mean=mean, cov=cov, ids=tuple(ids), radii=np.full(j, 0.3), dt=dt,
+                          sources=tuple(str(s) for s in rng.choice(["a", "b"], j)))
+        now = t if rng.random() < 0.8 else None
+        out = layer.calibrate(tracks, pred, now=now)
+        np.testing.assert_array_equal(out.cov, pred.cov)  # no scale before min_scores
+        calls.append((tracks, pred, now))
+    scored, misses = _brute_force_scores(calls, q)
+    for (source, young), g in layer._groups.items():
+        assert not young
+        for i in range(horizon):
+            assert layer.scored[g, i] == scored.get((source, i), 0), (source, i)
+            assert layer.misses[g, i] == misses.get((source, i), 0), (source, i)
+    assert int(layer.scored.sum()) == sum(scored.values())

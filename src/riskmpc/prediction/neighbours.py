@@ -11,7 +11,7 @@ import numpy as np
 from riskmpc.kernels import frozen
 from riskmpc.types import FloatArray
 
-__all__ = ["nearest_neighbours"]
+__all__ = ["nearest_among_histories", "nearest_neighbours"]
 
 
 def nearest_neighbours(
@@ -36,25 +36,53 @@ def nearest_neighbours(
     return out, mask
 
 
+def nearest_among_histories(hist: FloatArray, k: int) -> tuple[FloatArray, np.ndarray]:
+    """``nearest_neighbours`` of the last points of histories (B, h >= 2, 2) that end at the same time, the
+    candidates being the other histories (their last point and the one before): (B, k, 2, 2), (B, k)."""
+    b = hist.shape[0]
+    out = np.zeros((b, k, 2, 2))
+    mask = np.zeros((b, k), dtype=bool)
+    if b and k:
+        _nearest_histories(frozen(hist), out, mask)
+    return out, mask
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _nearest_histories(hist: np.ndarray, out: np.ndarray, mask: np.ndarray) -> None:  # pragma: no cover
+    """``nearest_among_histories`` into out and mask (zeroed)."""
+    cur, prev = hist[:, -1], hist[:, -2]
+    _nearest(cur, cur, prev, np.arange(hist.shape[0]), out, mask)
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _nearest(centre: np.ndarray, cur: np.ndarray, prev: np.ndarray, exclude: np.ndarray, out: np.ndarray,
              mask: np.ndarray) -> None:  # pragma: no cover - compiled
-    """``nearest_neighbours`` into out (B, k, 2, 2) and mask (B, k) (zeroed): per centre the candidates by
-    distance sqrt(dx^2 + dy^2) (ties: candidate order), excluded and non-finite ones left out."""
+    """``nearest_neighbours`` into out (B, k, 2, 2) and mask (B, k) (zeroed): per centre the k nearest
+    candidates by distance sqrt(dx^2 + dy^2) (ties: candidate order), excluded and non-finite ones left out,
+    kept in order by insertion (a stable sort's first k, without sorting all n)."""
     n, k = cur.shape[0], out.shape[1]
-    d = np.empty(n)
+    if k == 0:
+        return
+    best = np.empty(k)  # the distances of the nearest so far, ascending, and their candidates
+    which = np.empty(k, dtype=np.int64)
     for b in range(centre.shape[0]):
+        found = 0
         for i in range(n):
             dx = cur[i, 0] - centre[b, 0]
             dy = cur[i, 1] - centre[b, 1]
             v = math.sqrt(dx * dx + dy * dy)  # np.linalg.norm's numbers (an overflow to inf leaves the track out)
-            d[i] = v if v < np.inf else np.inf  # NaN too
-        if exclude[b] >= 0:
-            d[exclude[b]] = np.inf
-        order = np.argsort(d, kind="mergesort")
-        for s in range(min(k, n)):
-            i = order[s]
-            if d[i] < np.inf:
-                out[b, s, 0, 0], out[b, s, 0, 1] = prev[i, 0], prev[i, 1]
-                out[b, s, 1, 0], out[b, s, 1, 1] = cur[i, 0], cur[i, 1]
-                mask[b, s] = True
+            if not v < np.inf or i == exclude[b]:  # NaN too
+                continue
+            if found == k and not v < best[k - 1]:
+                continue
+            s = min(found, k - 1)  # the slot it takes: after every kept one at most as far (ties: the earlier)
+            while s > 0 and v < best[s - 1]:
+                best[s], which[s] = best[s - 1], which[s - 1]
+                s -= 1
+            best[s], which[s] = v, i
+            found = min(found + 1, k)
+        for s in range(found):
+            i = which[s]
+            out[b, s, 0, 0], out[b, s, 0, 1] = prev[i, 0], prev[i, 1]
+            out[b, s, 1, 0], out[b, s, 1, 1] = cur[i, 0], cur[i, 1]
+            mask[b, s] = True

@@ -47,13 +47,15 @@ any level other than ``level`` (one scale per step fits one quantile of d^2; its
 d^2 is chi-square distributed with 2 degrees of freedom, which pedestrian errors are not). ``scales_at(level)``
 gives the ellipse of another level from the same windows (split-conformal, no ACI), see ``docs/prediction.md``.
 
-Cost per call: O(tracks x horizon x buffered calls) in two compiled kernels (``_due_scores``, ``_update_groups``),
-plus O(window log window) for each group and step whose window quantile is taken again.
+Cost per call: O(tracks x (buffered calls + horizon)) in two compiled calls (``_score_step``: ``_due_scores``
+and ``_update_groups``; ``_issue_rows``; each buffered call's predictions of a track are searched from its first
+pending step to the first one not yet observed), plus O(window) for each group and step whose window quantile is
+taken again (by selection). The buffers keep what scoring reads of one prediction and step in one cache line,
+and a call with the last call's track ids reuses their columns without a dictionary look-up per track.
 """
 
 from __future__ import annotations
 
-import copy
 import logging
 import math
 from collections.abc import Sequence
@@ -73,6 +75,8 @@ _log = logging.getLogger(__name__)
 __all__ = ["OnlineCalibratedPredictor", "OnlineCalibration", "compile_kernels"]
 
 _Q50 = chi2_2dof_quantile(0.5)
+_ENTRY = 8  # numbers buffered per prediction and step (7 used, one cache line)
+_UNUSED = np.zeros(0)  # the first stamps _due_scores does not read (ids other than the last call's)
 
 
 class OnlineCalibration:
@@ -148,6 +152,10 @@ class OnlineCalibration:
         self._calls = 0
         self._last_groups: np.ndarray | None = None  # the latest call's rows: their groups and track factors
         self._last_r: FloatArray | None = None
+        self._last_ids: tuple[int, ...] | None = None  # the latest call's track ids and their columns
+        self._last_cols = np.zeros(0, dtype=np.int64)
+        self._row_groups: dict[tuple[tuple[str, ...], tuple[bool, ...]], np.ndarray] = {}
+        self._ones = np.ones(0)  # the track factors without ``track_weight`` (never written)
         #: scores received per group and step (G, N)
         self.scored = np.zeros((0, 0), dtype=np.int64)
         self._alloc(0, 0)
@@ -157,13 +165,15 @@ class OnlineCalibration:
         n, slots, g = horizon, horizon + 2, self.max_groups
         self._slots = slots
         self._cap = capacity
-        self._mean = np.zeros((slots, capacity, n, 2))
-        self._icov = np.zeros((slots, capacity, n, 3))
-        self._s_used = np.ones((slots, capacity, n))
+        # per slot, column and step, in one cache line: the raw mean (2), inverse covariance (3), the scale it
+        # was issued with, and whether it is scored (its covariance positive definite); per slot and column the
+        # time the prediction was made (its step i is for made + (i + 1) dt), the track factor, the group and the
+        # first step still pending (n: none; the steps before it were scored or dropped)
+        self._entry = np.zeros((slots, capacity, n, _ENTRY))
+        self._made = np.zeros((slots, capacity))
         self._r_used = np.ones((slots, capacity))
         self._group = np.zeros((slots, capacity), dtype=np.int64)
-        self._target = np.zeros((slots, capacity, n))  # the time each buffered prediction is for (s)
-        self._pending = np.zeros((slots, capacity, n), dtype=bool)
+        self._head = np.full((slots, capacity), n, dtype=np.int64)
         self._obs_last = np.full(capacity, -math.inf)  # this call's observation of each column: last stamp,
         self._obs_prev = np.zeros(capacity)  # second-to-last stamp
         self._obs_p1 = np.zeros((capacity, 2))  # and the positions at both
@@ -187,13 +197,11 @@ class OnlineCalibration:
         """Room for ``capacity`` track columns (existing columns kept)."""
         extra = capacity - self._cap
         pad = [(0, 0), (0, extra)]
-        self._mean = np.pad(self._mean, pad + [(0, 0), (0, 0)])
-        self._icov = np.pad(self._icov, pad + [(0, 0), (0, 0)])
-        self._s_used = np.pad(self._s_used, pad + [(0, 0)], constant_values=1.0)
+        self._entry = np.pad(self._entry, pad + [(0, 0), (0, 0)])
+        self._made = np.pad(self._made, pad)
         self._r_used = np.pad(self._r_used, pad, constant_values=1.0)
         self._group = np.pad(self._group, pad)
-        self._target = np.pad(self._target, pad + [(0, 0)])
-        self._pending = np.pad(self._pending, pad + [(0, 0)])
+        self._head = np.pad(self._head, pad, constant_values=self._horizon)
         self._obs_last = np.pad(self._obs_last, (0, extra), constant_values=-math.inf)
         self._obs_prev = np.pad(self._obs_prev, (0, extra))
         self._obs_p1 = np.pad(self._obs_p1, [(0, extra), (0, 0)])
@@ -249,8 +257,17 @@ class OnlineCalibration:
         dt = float(prediction.dt)
         if j == 0 and self._horizon == 0:
             return prediction
-        lengths = [tr.times.shape[0] for tr in tracks]
-        last = np.array([tr.times[-1] for tr in tracks], dtype=float)
+        times = [tr.times for tr in tracks]
+        lengths = [t.shape[0] for t in times]
+        if j and min(lengths) > 1:  # the usual case: every track's last two stamps and positions, stacked
+            stamps = np.array([t[-2:] for t in times], dtype=float)
+            points = np.array([tr.positions[-2:] for tr in tracks], dtype=float)
+        else:  # a one-point track: its only stamp and position twice
+            stamps = np.array([t[-2:] if m > 1 else t[[-1, -1]] for t, m in zip(times, lengths, strict=True)],
+                              dtype=float).reshape(j, 2)
+            points = np.array([tr.positions[-2:] if m > 1 else tr.positions[[-1, -1]]
+                               for tr, m in zip(tracks, lengths, strict=True)], dtype=float).reshape(j, 2, 2)
+        last = stamps[:, 1]
         t_now = float(now) if now is not None else (float(last.max()) if j else self._last_now)
         tol = 1e-3 * dt
         if n != self._horizon or not math.isclose(dt, self._dt, rel_tol=1e-9) or t_now < self._last_now - tol:
@@ -262,23 +279,35 @@ class OnlineCalibration:
             self._alloc(n, max(16, 2 * j))
             self._free = list(range(self._cap - 1, -1, -1))
         self._last_now = t_now
-        cols = self._columns(tracks, lengths)
+        cols, known = self._columns(tracks, lengths)
         if j == 0:
             self._last_groups, self._last_r = np.zeros(0, dtype=np.int64), np.ones(0)
             return prediction
-        self._score(tracks, lengths, cols, last)
-        return self._issue(lengths, prediction, cols, last if now is None else np.full(j, t_now))
+        # a history restarted under a known id (the first stamp later than the last one seen) is checked by the
+        # scoring kernel when every id is the last call's; else by _columns
+        first = np.array([t[0] for t in times], dtype=float) if known else _UNUSED
+        self._score(np.array(lengths, dtype=np.int64), first, stamps, points, cols, known)
+        return self._issue(lengths, prediction, cols, stamps, t_now, now is None)
 
-    def _columns(self, tracks: Sequence[Track], lengths: list[int]) -> np.ndarray:
+    def _columns(self, tracks: Sequence[Track], lengths: list[int]) -> tuple[np.ndarray, bool]:
         """The buffer column of each track (new ids get a free column); columns of ids absent from this call, or
-        of a track whose history restarted, are cleared."""
-        ids = [tr.id for tr in tracks]
+        of a track whose history restarted, are cleared. ``True`` with the columns when the ids are the last
+        call's, in its order (a tracker's usual step): the same columns, whose restarts ``_score`` checks."""
+        ids = tuple([tr.id for tr in tracks])
+        if ids == self._last_ids:
+            return self._last_cols, True
+        cols = self._assign(tracks, lengths, list(ids))
+        self._last_ids, self._last_cols = ids, cols
+        return cols, False
+
+    def _assign(self, tracks: Sequence[Track], lengths: list[int], ids: list[int]) -> np.ndarray:
+        """``_columns`` for tracks other than the last call's."""
         if len(set(ids)) != len(ids):
             raise ValueError(f"track ids must be unique in one call, got {ids}")
         current = set(ids)
         for gone in [i for i in self._cols if i not in current]:
             freed = self._cols.pop(gone)
-            self._pending[:, freed] = False
+            self._head[:, freed] = self._horizon
             self._obs_last[freed] = -math.inf
             self._free.append(freed)
         if len(ids) > self._cap:
@@ -292,75 +321,81 @@ class OnlineCalibration:
                     self._grow(2 * self._cap)
                 c = self._free.pop()
                 self._cols[tr.id] = c
-                self._pending[:, c] = False
+                self._head[:, c] = self._horizon
                 self._log_r[c] = 0.0
             else:
                 c = known
                 if size > 1 and first > self._last_seen[c] + 1e-9 * max(1.0, abs(first)):
-                    self._pending[:, c] = False  # a new history under an old id: nothing of it to score
+                    self._head[:, c] = self._horizon  # a new history under an old id: nothing of it to score
                     self._log_r[c] = 0.0
             self._last_seen[c] = float(tr.times[-1])
             cols[k] = c
         return cols
 
-    def _score(self, tracks: Sequence[Track], lengths: list[int], cols: np.ndarray, last: FloatArray) -> None:
-        """Score every buffered prediction of these tracks whose target time is observed now, and update."""
+    def _score(self, sizes: np.ndarray, first: FloatArray, stamps: FloatArray, points: FloatArray, cols: np.ndarray,
+               known: bool) -> None:
+        """Score every buffered prediction of these tracks (their sizes, first stamps, last two stamps (J, 2) and
+        positions (J, 2, 2), the last of each twice for a one-point track; their columns, ``known``: the last
+        call's) whose target time is observed now, and update."""
         tol = 1e-3 * self._dt
-        self._obs_last[cols] = last
-        before = [-2 if m > 1 else -1 for m in lengths]  # a one-point track: its only stamp twice
-        self._obs_prev[cols] = [tr.times[i] for tr, i in zip(tracks, before, strict=True)]
-        self._obs_p1[cols] = [tr.positions[-1] for tr in tracks]
-        self._obs_p0[cols] = [tr.positions[i] for tr, i in zip(tracks, before, strict=True)]
-        size = self._pending.size
+        size = self._head.size * self._horizon
         if self._out.shape[1] < size:
             self._out = np.empty((3, size))
             self._out_i = np.empty((3, size), dtype=np.int64)
         out, out_i = self._out, self._out_i
-        m = _due_scores(self._pending, self._target, self._obs_last, self._obs_prev, self._obs_p0, self._obs_p1,
-                        self._mean, self._icov, self._s_used, self._r_used, self._group, tol, out, out_i)
-        if m == 0:
-            return
-        d2, s_used, r_used = out[0, :m], out[1, :m], out[2, :m]
-        _update_groups(out_i[0, :m], out_i[1, :m], d2, s_used, r_used, self._horizon, self.q, self.gamma,
-                       self.alpha, self.level, self.min_scores, self.theta, self.base, self._ring, self._ptr,
-                       self.scored, self.misses, self._fresh, self._scratch)
-        self._track_update(d2, s_used, r_used, out_i[2, :m])
+        m = _score_step(cols, sizes, first, stamps, points, known, self._head, self._made, self._entry,
+                        self._r_used, self._group, self._log_r, self._last_seen, self._obs_last, self._obs_prev,
+                        self._obs_p0, self._obs_p1, self._dt, tol, out, out_i, self._horizon, self.q, self.gamma,
+                        self.alpha, self.level, self.min_scores, self.theta, self.base, self._ring, self._ptr,
+                        self.scored, self.misses, self._fresh, self._scratch)
+        if m and self.track_weight:
+            self._track_update(out[0, :m], out[1, :m], out[2, :m], out_i[2, :m])
 
     def _track_update(self, d2: FloatArray, s_used: FloatArray, r_used: FloatArray, c: np.ndarray) -> None:
-        """The per-track factors' exponential averages (when ``track_weight`` > 0)."""
-        if self.track_weight:
-            g_used = s_used / r_used
-            v = np.log(np.maximum(d2 / (g_used * _Q50), 1e-12))
-            uc, inv = np.unique(c, return_inverse=True)
-            mean_v = np.bincount(inv, weights=v) / np.bincount(inv)
-            b = self.track_weight
-            self._log_r[uc] = (1.0 - b) * self._log_r[uc] + b * mean_v
+        """The per-track factors' exponential averages (``track_weight`` > 0)."""
+        g_used = s_used / r_used
+        v = np.log(np.maximum(d2 / (g_used * _Q50), 1e-12))
+        uc, inv = np.unique(c, return_inverse=True)
+        mean_v = np.bincount(inv, weights=v) / np.bincount(inv)
+        b = self.track_weight
+        self._log_r[uc] = (1.0 - b) * self._log_r[uc] + b * mean_v
 
-    def _issue(self, lengths: list[int], prediction: Prediction, cols: np.ndarray, made: FloatArray
-               ) -> Prediction:
-        young = [m < self.young_points for m in lengths]
-        groups = np.empty(len(lengths), dtype=np.int64)
-        for i, key in enumerate(zip(prediction.sources, young, strict=True)):
-            g = self._groups.get(key)
-            if g is None:
-                g = len(self._groups) % self.max_groups  # beyond max_groups, groups share state
-                self._groups[key] = g
-            groups[i] = g
+    def _issue(self, lengths: list[int], prediction: Prediction, cols: np.ndarray, stamps: FloatArray, t_now: float,
+               at_last: bool) -> Prediction:
+        """Step 3 for this call's rows: ``prediction`` with its covariances scaled, its raw moments buffered as
+        made at ``t_now`` (each row's last stamp, stamps[:, 1], with ``at_last``)."""
+        young = tuple([m < self.young_points for m in lengths])
+        rows_key = (prediction.sources, young)
+        groups = self._row_groups.get(rows_key)  # the rows' groups, as the last call with these rows found them
+        if groups is None:
+            groups = np.empty(len(lengths), dtype=np.int64)
+            for i, key in enumerate(zip(prediction.sources, young, strict=True)):
+                g = self._groups.get(key)
+                if g is None:
+                    g = len(self._groups) % self.max_groups  # beyond max_groups, groups share state
+                    self._groups[key] = g
+                groups[i] = g
+            if len(self._row_groups) >= 64:
+                self._row_groups.clear()
+            groups.setflags(write=False)
+            self._row_groups[rows_key] = groups
         if self.track_weight:
             r = np.exp(np.minimum(np.maximum(self._log_r[cols], -self.track_clip), self.track_clip))
         else:
-            r = np.ones(cols.size)
+            if self._ones.size < cols.size:
+                self._ones = np.ones(2 * cols.size)
+            r = self._ones[: cols.size]
         self._last_groups, self._last_r = groups, r
         slot = self._calls % self._slots
         self._calls += 1
         scaled = np.empty(np.shape(prediction.cov))
         _issue_rows(slot, cols, groups, np.exp(self.theta) * self.base, r, frozen(prediction.mean),
-                    frozen(prediction.cov), np.ascontiguousarray(made, dtype=np.float64), self._dt,
-                    1.0 if self.widen_only else 0.0, self._mean, self._icov, self._s_used, self._r_used,
-                    self._group, self._target, self._pending, scaled)
+                    frozen(prediction.cov), stamps, t_now, at_last, self._dt, 1.0 if self.widen_only else 0.0,
+                    self._entry, self._made, self._r_used, self._group, self._head, scaled)
         # the prediction with the scaled covariances: a copy of the validated one (finite, positive definite times
         # positive finite scales), without Prediction's checks and copies again (~1/4 of this call's time)
-        out = copy.copy(prediction)
+        out = object.__new__(type(prediction))
+        out.__dict__.update(prediction.__dict__)
         scaled.setflags(write=False)
         object.__setattr__(out, "cov", scaled)
         return out
@@ -368,70 +403,114 @@ class OnlineCalibration:
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _issue_rows(slot: int, cols: np.ndarray, groups: np.ndarray, table: np.ndarray, r: np.ndarray,
-                mean_in: np.ndarray, cov_in: np.ndarray, made: np.ndarray, dt: float, floor: float,
-                mean: np.ndarray, icov: np.ndarray, s_used: np.ndarray, r_used: np.ndarray, group: np.ndarray,
-                target: np.ndarray, pending: np.ndarray, scaled: np.ndarray) -> None:  # pragma: no cover
+                mean_in: np.ndarray, cov_in: np.ndarray, stamps: np.ndarray, t_now: float, at_last: bool,
+                dt: float, floor: float, entry: np.ndarray, made_at: np.ndarray, r_used: np.ndarray,
+                group: np.ndarray, head: np.ndarray, scaled: np.ndarray) -> None:  # pragma: no cover - compiled
     """Step 3 of the module docstring for one call, into ring slot ``slot``: row j's covariances times
     s_{j,i} = max(table[groups[j], i] r[j], floor) into ``scaled``, and its raw mean, inverse covariance (of
-    the symmetric part), scale, track factor, group and target times (made[j] + (i + 1) dt) into the buffers,
-    pending where the covariance is positive definite; the slot's other columns are no longer pending."""
-    pending[slot] = False
+    the symmetric part), scale, track factor, group and the time it is made (t_now, or with ``at_last`` its
+    last stamp stamps[j, 1]; step i is for that time + (i + 1) dt) into the buffers, its steps pending from
+    the first, scored where the covariance is positive definite; the slot's other columns hold nothing
+    pending."""
+    head[slot] = mean_in.shape[1]
     for j in range(cols.size):
         c, g = cols[j], groups[j]
         r_used[slot, c] = r[j]
         group[slot, c] = g
+        made_at[slot, c] = stamps[j, 1] if at_last else t_now
+        head[slot, c] = 0
         for i in range(mean_in.shape[1]):
             a, d = cov_in[j, i, 0, 0], cov_in[j, i, 1, 1]
             b = 0.5 * (cov_in[j, i, 0, 1] + cov_in[j, i, 1, 0])
             det = a * d - b * b
             sc = max(table[g, i] * r[j], floor)
-            mean[slot, c, i, 0] = mean_in[j, i, 0]
-            mean[slot, c, i, 1] = mean_in[j, i, 1]
-            icov[slot, c, i, 0] = d / det
-            icov[slot, c, i, 1] = -b / det
-            icov[slot, c, i, 2] = a / det
-            s_used[slot, c, i] = sc
-            target[slot, c, i] = made[j] + dt * (i + 1)
-            pending[slot, c, i] = det > 0
+            e = entry[slot, c, i]
+            e[0] = mean_in[j, i, 0]
+            e[1] = mean_in[j, i, 1]
+            e[2] = d / det
+            e[3] = -b / det
+            e[4] = a / det
+            e[5] = sc
+            e[6] = 1.0 if det > 0 else 0.0
             for u in range(2):
                 for v in range(2):
                     scaled[j, i, u, v] = cov_in[j, i, u, v] * sc
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _due_scores(pending: np.ndarray, target: np.ndarray, obs_last: np.ndarray, obs_prev: np.ndarray,
-                p0: np.ndarray, p1: np.ndarray, mean: np.ndarray, icov: np.ndarray, s_used: np.ndarray,
-                r_used: np.ndarray, group: np.ndarray, tol: float, out: np.ndarray,
+def _due_scores(columns: np.ndarray, sizes: np.ndarray, first: np.ndarray, stamps: np.ndarray, points: np.ndarray,
+                known: bool, head: np.ndarray, made_at: np.ndarray, entry: np.ndarray, r_used: np.ndarray,
+                group: np.ndarray, log_r: np.ndarray, last_seen: np.ndarray, obs_last: np.ndarray,
+                obs_prev: np.ndarray, p0: np.ndarray, p1: np.ndarray, dt: float, tol: float, out: np.ndarray,
                 out_i: np.ndarray) -> int:  # pragma: no cover - compiled
-    """Step 1 of the module docstring: every pending prediction (slot s, column c, step k) whose target time is
-    observed (target <= obs_last[c] + tol) is taken off ``pending``; unless older than the second-to-last stamp
-    it is scored, d^2 = e^T Sigma^-1 e with e the position interpolated between the last two stamps minus the
-    mean. Writes d^2, the scale and track factor it was issued with into out[0..2, :m] and its group, step and
-    column into out_i[0..2, :m] (in the order s, c, k); returns m."""
-    slots, cap, n = pending.shape
+    """The observations of this call's tracks (sizes, first stamps, last two stamps and positions) into their
+    columns ``columns``: with ``known`` (the last call's ids), a track of more than one point whose first stamp
+    is later than the last one seen restarted, and its column's pending predictions are dropped. Then step 1 of
+    the module docstring for these columns (the others hold nothing pending): every pending prediction
+    (slot s, column c, step k) whose target time made + (k + 1) dt is
+    observed (<= obs_last[c] + tol) is taken off the pending ones; unless older than the second-to-last stamp
+    it is scored (if its covariance was positive definite), d^2 = e^T Sigma^-1 e with e the position
+    interpolated between the last two stamps minus the mean. Writes d^2, the scale and track factor it was
+    issued with into out[0..2, :m] and its group, step and column into out_i[0..2, :m] (in the order s, c, k);
+    returns m. A slot's targets grow with the step: the first one not yet observed ends its column's search."""
+    slots, n = head.shape[0], entry.shape[2]
+    for j in range(columns.size):
+        c = columns[j]
+        if known and sizes[j] > 1 and first[j] > last_seen[c] + 1e-9 * max(1.0, abs(first[j])):
+            head[:, c] = n  # a new history under an old id: nothing of it to score
+            log_r[c] = 0.0
+        last_seen[c] = stamps[j, 1]
+        obs_prev[c], obs_last[c] = stamps[j, 0], stamps[j, 1]
+        p0[c, 0], p0[c, 1] = points[j, 0, 0], points[j, 0, 1]
+        p1[c, 0], p1[c, 1] = points[j, 1, 0], points[j, 1, 1]
+    cols = np.sort(columns)
     m = 0
     for s in range(slots):
-        for c in range(cap):
+        for c in cols:
+            k = head[s, c]
+            if k >= n:
+                continue
             lim = obs_last[c] + tol
-            for k in range(n):
-                if not pending[s, c, k] or not target[s, c, k] <= lim:
-                    continue
-                pending[s, c, k] = False
-                t, prev = target[s, c, k], obs_prev[c]
-                if not t >= prev - tol:
+            made, prev = made_at[s, c], obs_prev[c]
+            while k < n:
+                t = made + dt * (k + 1)
+                if not t <= lim:
+                    break
+                e = entry[s, c, k]
+                k += 1
+                if e[6] == 0.0 or not t >= prev - tol:
                     continue
                 span = obs_last[c] - prev
                 w = min(max((t - prev) / (span if span > 0 else 1.0), 0.0), 1.0)
-                ex = p0[c, 0] + w * (p1[c, 0] - p0[c, 0]) - mean[s, c, k, 0]
-                ey = p0[c, 1] + w * (p1[c, 1] - p0[c, 1]) - mean[s, c, k, 1]
-                d2 = icov[s, c, k, 0] * ex * ex + 2.0 * icov[s, c, k, 1] * ex * ey + icov[s, c, k, 2] * ey * ey
+                ex = p0[c, 0] + w * (p1[c, 0] - p0[c, 0]) - e[0]
+                ey = p0[c, 1] + w * (p1[c, 1] - p0[c, 1]) - e[1]
+                d2 = e[2] * ex * ex + 2.0 * e[3] * ex * ey + e[4] * ey * ey
                 out[0, m] = max(d2, 0.0)
-                out[1, m] = s_used[s, c, k]
+                out[1, m] = e[5]
                 out[2, m] = r_used[s, c]
                 out_i[0, m] = group[s, c]
-                out_i[1, m] = k
+                out_i[1, m] = k - 1
                 out_i[2, m] = c
                 m += 1
+            head[s, c] = k
+    return m
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _score_step(columns: np.ndarray, sizes: np.ndarray, first: np.ndarray, stamps: np.ndarray, points: np.ndarray,
+                known: bool, head: np.ndarray, made_at: np.ndarray, entry: np.ndarray, r_used: np.ndarray,
+                group: np.ndarray, log_r: np.ndarray, last_seen: np.ndarray, obs_last: np.ndarray,
+                obs_prev: np.ndarray, p0: np.ndarray, p1: np.ndarray, dt: float, tol: float, out: np.ndarray,
+                out_i: np.ndarray, n: int, q: float, gamma: float, alpha: float, level: float, min_scores: int,
+                theta: np.ndarray, base: np.ndarray, ring: np.ndarray, ptr: np.ndarray, scored: np.ndarray,
+                misses: np.ndarray, fresh: np.ndarray, scratch: np.ndarray) -> int:  # pragma: no cover - compiled
+    """Steps 1 and 2 of the module docstring in one call: ``_due_scores``, then ``_update_groups`` with its
+    scores; returns their number (the scores stay in out and out_i)."""
+    m = _due_scores(columns, sizes, first, stamps, points, known, head, made_at, entry, r_used, group, log_r,
+                    last_seen, obs_last, obs_prev, p0, p1, dt, tol, out, out_i)
+    if m:
+        _update_groups(out_i[0, :m], out_i[1, :m], out[0, :m], out[1, :m], out[2, :m], n, q, gamma, alpha, level,
+                       min_scores, theta, base, ring, ptr, scored, misses, fresh, scratch)
     return m
 
 
@@ -485,8 +564,43 @@ def _window_scale(ring: np.ndarray, have: int, level: float, q: float,
     kth = min(math.ceil((have + 1) * level), have) - 1
     vals = scratch[:have]
     vals[:] = ring[:have]
-    vals.sort()
-    return max(vals[kth] / q, 1e-6)
+    return max(_kth_smallest(vals, kth) / q, 1e-6)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _kth_smallest(vals: np.ndarray, kth: int) -> float:  # pragma: no cover - compiled
+    """``np.sort(vals)[kth]`` (NaN ranked last, as np.sort does) by selection in O(n): ``vals`` is reordered."""
+    n = vals.size
+    m = 0  # the numbers first, the NaNs after them
+    for i in range(n):
+        v = vals[i]
+        if v == v:
+            vals[i] = vals[m]
+            vals[m] = v
+            m += 1
+    if kth >= m:
+        return np.nan
+    lo, hi = 0, m - 1
+    while lo < hi:  # Hoare partitions around the median of three until kth is placed
+        a, b, c = vals[lo], vals[(lo + hi) // 2], vals[hi]
+        pivot = max(min(a, b), min(max(a, b), c))
+        i, j = lo, hi
+        while i <= j:
+            while vals[i] < pivot:
+                i += 1
+            while vals[j] > pivot:
+                j -= 1
+            if i <= j:
+                vals[i], vals[j] = vals[j], vals[i]
+                i += 1
+                j -= 1
+        if kth <= j:
+            hi = j
+        elif kth >= i:
+            lo = i
+        else:
+            return vals[kth]
+    return vals[kth]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -506,7 +620,7 @@ def compile_kernels() -> None:
     """Compile (or load from numba's cache) the layer's kernels on the argument types of a planning loop, through
     a short stream of one track (``riskmpc.kernels``): once per process, when the first calibrated predictor is
     built, so that no planning step waits for the compiler."""
-    if all(k.signatures for k in (_due_scores, _update_groups, _issue_rows, _window_scales)):
+    if all(k.signatures for k in (_score_step, _issue_rows, _window_scales)):
         return
     layer = OnlineCalibration(level=0.9, window=4, min_scores=1)
     eye = np.tile(np.eye(2), (1, 2, 1, 1))

@@ -1,33 +1,49 @@
-"""Inference of a trained model in NumPy: the forward pass of ``TrajectoryModel.predict`` /
+"""Inference of a trained model without torch: the forward pass of ``TrajectoryModel.predict`` /
 ``EnsembleModel.predict`` (eq. (10)-(14), mixture moments of the ensemble) without torch's per-call overhead.
 
 A planning step predicts ~10 obstacles: every layer of the network is then a product of a few thousand
 numbers, and torch spends most of its time dispatching (~70 calls of 5-20 us for the shipped 2-member GRU,
 0.85 ms alone and ~1.3 ms inside the closed loop). ``NumpyEnsemble`` copies the weights once into float32
-arrays stacked over the members, (M, in, out) per layer, and runs the same arithmetic with one NumPy call per
-operation for all members at once (``numpy.matmul`` over the member axis: no block-diagonal zeros). The
-numbers are those of the torch model up to float32 rounding (tested for every architecture, depth, social
-pooling and ensemble size); the model stays the source of truth and training never sees this class.
+arrays stacked over the members, (M, in, out) per layer, and runs the same arithmetic in one of two ways:
 
-Exact rewritings used (each is an identity in real arithmetic, and scaling by 0.5 is exact in floating
+* compiled (``fused``: every GRU ensemble, the shipped models included): the whole pass in one numba kernel
+  (``_gru_forward``), from the histories to the mixture's moments;
+* in NumPy (LSTM and MLP encoders, or ``fused = False``): one NumPy call per operation for all members at
+  once (``numpy.matmul`` over the member axis).
+
+The numbers are those of the torch model up to float32 rounding (tested for every architecture, depth, social
+pooling and ensemble size, and the two ways against each other); the model stays the source of truth and
+training never sees this class.
+
+Exact rewritings used by both (each is an identity in real arithmetic, and scaling by 0.5 is exact in floating
 point): the logistic gates sigma(x) = (1 + tanh(x / 2)) / 2, with the 1/2 folded into the gate weights; the
 members' input scales (features / displacement_scale, neighbour features / their scales) folded into the
 first weights, their output scales into the mean head's last layer and the Cholesky shift into its biases;
-softplus(x) = logaddexp(0, x); the first recurrent step from h_0 = 0 without hidden products (when every
-hidden weight is finite: torch's 0 * inf is NaN, and a corrupt model must give non-finite rows).
+the first recurrent step from h_0 = 0 without hidden products (when every hidden weight is finite: torch's
+0 * inf is NaN, and a corrupt model must give non-finite rows).
 
-Layout: at these sizes a NumPy call costs ~1 us whatever it computes, and ~2.5x more on a column slice of an
-array than on a contiguous one, so the GRU's gates [r, z] and its candidate n are separate products, the input
-parts of all steps are computed up front, time-major, and every array of the recurrence is contiguous
-(~12 calls per step for all members and obstacles).
+The compiled pass. Its weights are laid out once (``_Fused``, read-only: one compiled specialisation, made
+when ``NeuralPredictor`` is built): per layer and member the GRU's gate columns [r, z, n] side by side, the
+heads' second layer padded with zero columns to whole vectors. A call takes float64 positions and centres them
+on each row's last point itself (``predict_centred``: the float32 inputs ``NeuralPredictor`` would have made in
+NumPy, without the intermediate arrays), then per member runs the recurrence for all rows at once, the social
+encoder on all rows' neighbours at once and the heads, and finally the mixture. Every product is one loop nest
+(``_gemm``): two rows and four input units at a time, the sums taken in input order, the inner loop over
+contiguous output units, which LLVM vectorises; the ~6 MFLOP of the shipped model at 10 obstacles take about
+0.1 ms on one core (0.3 ms in NumPy, whose ~130 calls cost ~1 us each whatever they compute). tanh and softplus
+are computed without libm calls, so that their loops vectorise too: tanh in float32 (``_tanh``, within 1.5 ulp;
+NumPy's own is within 1.4) and softplus in float64 rounded to float32 (``_softplus``, correctly rounded but
+for rare ties; the NumPy pass uses it as well). No BLAS is involved, so the compiled pass needs no thread limit.
 
-BLAS threads: OpenBLAS multiplies an (m, k) by a (k, n) matrix on one thread while m n k < 2^18 and spreads
-larger products over all cores, which for these sizes only adds waiting (with other processes on the cores a
-60-obstacle prediction took 15-40 ms instead of 1.6 ms). Batches large enough to cross that threshold in any
-layer (``rows_single_thread``: 10 obstacles for the shipped planner model) run under a one-thread BLAS limit
-(threadpoolctl; a process-wide setting while any such call lasts, restored when the last one ends).
+BLAS threads (NumPy pass): OpenBLAS multiplies an (m, k) by a (k, n) matrix on one thread while m n k < 2^18
+and spreads larger products over all cores, which for these sizes only adds waiting (with other processes on
+the cores a 60-obstacle prediction took 15-40 ms instead of 1.6 ms). Batches large enough to cross that
+threshold in any layer (``rows_single_thread``: 10 obstacles for the shipped planner model) run under a
+one-thread BLAS limit (threadpoolctl; a process-wide setting while any such call lasts, restored when the last
+one ends). Within the NumPy pass, at these sizes a call costs ~2.5x more on a column slice of an array than on
+a contiguous one, so the GRU's gates [r, z] and its candidate n are separate products, the input parts of all
+steps are computed up front, time-major, and every array of the recurrence is contiguous.
 """
-
 from __future__ import annotations
 
 import contextlib
@@ -58,6 +74,9 @@ _SCALARS = ("arch", "obs_length", "pred_length", "neighbours", "cv_residual", "m
             "rows_single_thread")
 
 F32 = np.float32
+_NO_NEIGHBOURS = frozen(np.zeros((0, 0, 2, 2)))  # the compiled pass's neighbours (and mask) when there are none
+_NO_MASK = frozen(np.zeros((0, 0), dtype=np.bool_), np.bool_)
+_EPS32 = F32(CHOL_EPS)
 _GEMM_ONE_THREAD = 1 << 18  # OpenBLAS: m n k below this (4 x 65536) runs on the calling thread
 _BLAS: Any = None  # threadpoolctl's controller of the loaded BLAS libraries, made on first use
 _LIMIT_LOCK = threading.Lock()
@@ -136,6 +155,34 @@ class _Recurrent(NamedTuple):
     hh_finite: bool
 
 
+class _Fused(NamedTuple):
+    """The weights of a GRU ensemble laid out for ``_gru_forward`` (read-only, C-contiguous float32): per layer
+    and member the input weights (M, 4, 3h) of the first layer and (L-1, M, h, 3h) of the others, the hidden
+    weights (L, M, h, 3h), columns [r, z, n] (the logistic gates' halved), the input-side biases (L, M, 3h), the
+    candidate's b_hn (L, M, h) and whether each layer's hidden weights are finite (L,); the social encoder's
+    two layers (M, 5, h), (M, h), (M, h, h), (M, h) (zero-width without neighbours); the heads' first layer
+    (M, code, 2h), (M, 2h) and their block-diagonal second one (M, 2h, 5 N_p + pad), (M, 5 N_p + pad), padded
+    with zero columns to a multiple of 16; the CV residual's step numbers (N_p,) and the members' displacement
+    scales (M,)."""
+
+    w_in0: np.ndarray
+    w_in: np.ndarray
+    b_in: np.ndarray
+    w_hh: np.ndarray
+    b_hn: np.ndarray
+    hh_finite: np.ndarray
+    soc_w1: np.ndarray
+    soc_b1: np.ndarray
+    soc_w2: np.ndarray
+    soc_b2: np.ndarray
+    head_w1: np.ndarray
+    head_b1: np.ndarray
+    head_w2: np.ndarray
+    head_b2: np.ndarray
+    steps: np.ndarray
+    scale: np.ndarray
+
+
 def _weight_shapes(header: dict[str, Any]) -> dict[str, tuple[int, ...]]:
     """The shape of every array of a weights file with this header (``NumpyEnsemble.save``)."""
     m, h, p = header["members"], header["hidden"], header["pred_length"]
@@ -199,11 +246,13 @@ def _check_weights(path: Path, header: dict[str, Any], arrays: dict[str, np.ndar
 
 
 class NumpyEnsemble:
-    """A ``TrajectoryModel`` or an ``EnsembleModel`` of them, for inference in NumPy; see the module docstring.
+    """A ``TrajectoryModel`` or an ``EnsembleModel`` of them, for inference without torch; see the module
+    docstring.
 
     Built from the model (``NumpyEnsemble(model)``; the arrays are copies: ``NeuralPredictor`` rebuilds it when
     ``ModelFingerprint`` says the model changed). The members must share their architecture, width, depth,
-    ``cv_residual``, neighbours and lengths (``supports`` says whether they do); their scales may differ."""
+    ``cv_residual``, neighbours and lengths (``supports`` says whether they do); their scales may differ.
+    ``fused``: predictions run in the compiled pass (a GRU ensemble; set it to False for the NumPy pass)."""
 
     def __init__(self, model: AnyModel) -> None:
         import torch
@@ -307,6 +356,7 @@ class NumpyEnsemble:
         if self.neighbours:
             per_row += [self.neighbours * 5 * h, self.neighbours * h * h]
         self.rows_single_thread = max(1, (_GEMM_ONE_THREAD - 1) // max(per_row))
+        self._pack()
 
     # ------------------------------------------------------------------ weights file
     def save(self, path: str | Path, metadata: dict[str, Any] | None = None) -> Path:
@@ -361,7 +411,42 @@ class NumpyEnsemble:
                      for i, r in enumerate(header["rnn"])]
         self._mlp = [(arrays[f"mlp{i}_w"], arrays[f"mlp{i}_b"]) for i in range(header["mlp"])]
         self._social = [(arrays[f"social{i}_w"], arrays[f"social{i}_b"]) for i in range(header["social"])]
+        self._pack()
         return self, dict(header["metadata"])
+
+    def _pack(self) -> None:
+        """The weights of a GRU ensemble laid out for the compiled forward pass (``_Fused``; ``fused``: it is
+        used, None for the other architectures, which run in NumPy)."""
+        self._kernel: _Fused | None = None
+        self.fused = self.arch == "gru"
+        if not self.fused:
+            return
+        m, h, rnn = self.members, self.hidden, self._rnn
+
+        def ro(a: np.ndarray, dtype: Any = F32) -> np.ndarray:
+            return frozen(a, dtype)
+
+        cols = lambda parts: np.concatenate(parts, axis=2)  # noqa: E731 - [r, z] and n side by side
+        deep = [cols(r.w_ih) for r in rnn[1:]]
+        pad = -(5 * self.pred_length) % 16  # the heads' outputs padded with zero columns to whole vectors
+        if self._social:
+            (w1, b1), (w2, b2) = self._social
+            social = (w1, b1[:, 0], w2, b2[:, 0])
+        else:
+            social = (np.zeros((m, NEIGHBOUR_FEATURES, 0)), np.zeros((m, 0)), np.zeros((m, 0, 0)), np.zeros((m, 0)))
+        self._kernel = _Fused(
+            w_in0=ro(cols(rnn[0].w_ih)),
+            w_in=ro(np.stack(deep) if deep else np.zeros((0, m, h, 3 * h))),
+            b_in=ro(np.stack([cols(r.b_i)[:, 0] for r in rnn])),
+            w_hh=ro(np.stack([cols(r.w_hh) for r in rnn])),
+            b_hn=ro(np.stack([r.b_hn[:, 0] for r in rnn])),
+            hh_finite=ro(np.array([r.hh_finite for r in rnn]), np.bool_),
+            soc_w1=ro(social[0]), soc_b1=ro(social[1]), soc_w2=ro(social[2]), soc_b2=ro(social[3]),
+            head_w1=ro(self._head1[0]), head_b1=ro(self._head1[1][:, 0]),
+            head_w2=ro(np.pad(self._head2[0], [(0, 0), (0, 0), (0, pad)])),
+            head_b2=ro(np.pad(self._head2[1][:, 0], [(0, 0), (0, pad)])),
+            steps=ro(self._steps[:, 0]), scale=ro(self.scale),
+        )
 
     @staticmethod
     def supports(model: AnyModel) -> bool:
@@ -473,19 +558,70 @@ class NumpyEnsemble:
         """As ``EnsembleModel.predict`` (``TrajectoryModel.predict`` for one member), on arrays: positions
         (B, h, 2) in m, neighbours (B, K, 2, 2) in m with a (B, K) boolean mask -> mixture mean (B, N_p, 2)
         in m and covariance (B, N_p, 2, 2) in m^2, float32. Non-finite inputs or weights give non-finite rows,
-        silently, as in torch (``NeuralPredictor`` predicts those rows by its fallback)."""
+        silently, as in torch (``NeuralPredictor`` predicts those rows by its fallback); in the compiled pass a
+        row's numbers do not depend on the other rows."""
+        kernel = self._kernel if self.fused else None
+        if kernel is not None:
+            pos = self._positions(positions)
+            nb = None if neighbours is None else np.asarray(neighbours, dtype=F32)
+            return self._predict_fused(kernel, pos, nb, mask, False)
         with np.errstate(invalid="ignore", over="ignore"):
             if np.ndim(positions) and np.shape(positions)[0] > self.rows_single_thread:
                 with _blas_one_thread():
                     return self._predict(positions, neighbours, mask)
             return self._predict(positions, neighbours, mask)
 
+    def predict_centred(
+        self, history: np.ndarray, neighbours: np.ndarray | None = None, mask: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``predict`` of histories (B, h, 2) and neighbours (B, K, 2, 2) in any frame, each row centred on its
+        history's last position in float64 before it is rounded to float32 (what ``NeuralPredictor`` feeds
+        the network; the compiled pass centres them itself, without the intermediate arrays)."""
+        kernel = self._kernel if self.fused else None
+        hist = np.asarray(history, dtype=np.float64)
+        if kernel is not None:
+            self._check_positions(hist)
+            return self._predict_fused(kernel, hist, neighbours, mask, True)
+        origin = hist[:, -1:, :]
+        nb = None if neighbours is None else np.asarray(neighbours, dtype=np.float64) - origin[:, :, None, :]
+        return self.predict(hist - origin, nb, mask)
+
+    def _positions(self, positions: np.ndarray) -> np.ndarray:
+        pos = np.asarray(positions, dtype=F32)
+        self._check_positions(pos)
+        return pos
+
+    def _check_positions(self, pos: np.ndarray) -> None:
+        if pos.ndim != 3 or pos.shape[1] != self.obs_length or pos.shape[2] != 2:
+            raise ValueError(f"positions must have shape (B, {self.obs_length}, 2), got {tuple(pos.shape)}")
+
+    def _predict_fused(self, kernel: _Fused, pos: np.ndarray, neighbours: np.ndarray | None,
+                       mask: np.ndarray | None, centre: bool) -> tuple[np.ndarray, np.ndarray]:
+        """``predict`` (``predict_centred`` with ``centre``) of a GRU ensemble by the compiled ``_gru_forward``
+        (one call, no BLAS): positions (B, h, 2) checked, neighbours as given."""
+        b, p = pos.shape[0], self.pred_length
+        nb, mk = _NO_NEIGHBOURS, _NO_MASK
+        if self.neighbours and neighbours is not None and np.shape(neighbours)[1] != 0:
+            nb = np.asarray(neighbours)
+            if nb.ndim != 4 or nb.shape[0] != b or nb.shape[2:] != (2, 2):
+                raise ValueError(f"neighbours must have shape ({b}, K, 2, 2), got {tuple(nb.shape)}")
+            k = nb.shape[1]
+            if mask is None:
+                mk = np.ones((b, k), dtype=np.bool_)
+            else:
+                mk = np.asarray(mask, dtype=np.bool_)
+                if mk.shape != (b, k):
+                    raise ValueError(f"mask must have shape ({b}, {k}), got {tuple(mk.shape)}")
+        mix = np.empty((b, p, 2), dtype=F32)
+        cov = np.empty((b, p, 2, 2), dtype=F32)
+        _gru_forward(frozen(pos), frozen(nb), frozen(mk, np.bool_), centre, *kernel, self.cv_residual,
+                     _EPS32, mix, cov)
+        return mix, cov
+
     def _predict(
         self, positions: np.ndarray, neighbours: np.ndarray | None, mask: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray]:
-        pos = np.asarray(positions, dtype=F32)
-        if pos.ndim != 3 or pos.shape[1] != self.obs_length or pos.shape[2] != 2:
-            raise ValueError(f"positions must have shape (B, {self.obs_length}, 2), got {tuple(pos.shape)}")
+        pos = self._positions(positions)
         nb = None if neighbours is None else np.asarray(neighbours, dtype=F32)
         mk = None if mask is None else np.asarray(mask, dtype=bool)
         b, m_count, p = pos.shape[0], self.members, self.pred_length
@@ -510,7 +646,30 @@ class NumpyEnsemble:
         return mix, cov
 
 
-_LOGE2 = F32(np.log(2.0))
+_EXP13 = tuple(1.0 / (i + 1) for i in range(13))  # the factors 1 / 1 .. 1 / 13 of e^w's Taylor polynomial
+
+
+@numba.njit(inline="always", error_model="numpy")
+def _softplus(x: np.float32) -> np.float32:  # pragma: no cover - compiled
+    """softplus(x) = log(1 + e^x) of a float32, correctly rounded but for rare ties (float64 arithmetic without
+    a libm call, so that a loop of it vectorises): max(x, 0) + log1p(u), u = e^{-|x|} = (e^w)^128 with
+    w = -|x| / 128 and e^w by its Taylor polynomial of degree 13 (|x| clamped at 88, where u < 1e-38),
+    log1p(u) = 2 atanh(z) with z = u / (2 + u) <= 1/3 by its series."""
+    v = float(x)
+    a = abs(v)
+    if a > 88.0:
+        a = 88.0
+    w = a * (-1.0 / 128.0)
+    u = 1.0 + w * _EXP13[12]  # e^w by its Taylor polynomial of degree 13 (Horner)
+    for i in range(11, -1, -1):
+        u = 1.0 + w * _EXP13[i] * u
+    for _ in range(7):
+        u = u * u
+    z = u / (2.0 + u)
+    q = z * z
+    series = 1.0 + q * (1.0 / 3.0 + q * (1.0 / 5.0 + q * (1.0 / 7.0 + q * (1.0 / 9.0 + q * (1.0 / 11.0 + q * (
+        1.0 / 13.0 + q * (1.0 / 15.0 + q * (1.0 / 17.0 + q * (1.0 / 19.0 + q / 21.0)))))))))
+    return np.float32((v if v > 0.0 else 0.0) + 2.0 * z * series)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -519,7 +678,7 @@ def _mixture(out: np.ndarray, base: np.ndarray, scale: np.ndarray, eps: np.float
     """The ensemble's Gaussian from the members' head outputs out (M, B, 5 N_p) (float32 throughout, the
     operations of the NumPy expressions it replaces): member m's mean at step i is out[m, b, 2i:2i+2] + base
     (base (B, 1 or N_p, 2)), its Cholesky factor L = s_m [[d0, 0], [off, d1]] with d = softplus(raw) + eps
-    (NumPy's logaddexp(0, raw)) and off = raw * s_m from out[m, b, 2 N_p + 3i : 2 N_p + 3i + 3]; the mixture
+    (``_softplus``) and off = raw * s_m from out[m, b, 2 N_p + 3i : 2 N_p + 3i + 3]; the mixture
     mean (1/M) sum_m mu_m into mix (B, N_p, 2) and the covariance (1/M) sum_m (L L^T + dev dev^T) into cov
     (B, N_p, 2, 2), summed over the members in order."""
     m_count, nb = out.shape[0], out.shape[1]
@@ -528,21 +687,20 @@ def _mixture(out: np.ndarray, base: np.ndarray, scale: np.ndarray, eps: np.float
     zero = np.float32(0.0)
     mu = np.empty((m_count, 2), dtype=np.float32)
     dg = np.empty((m_count, 3), dtype=np.float32)
+    sp = np.empty((m_count, nb, 3 * p), dtype=np.float32)  # softplus of every Cholesky entry, in one loop each
+    for m in range(m_count):
+        for b in range(nb):
+            raw, soft = out[m, b, 2 * p : 5 * p], sp[m, b]
+            for c in range(3 * p):
+                soft[c] = _softplus(raw[c])
     for b in range(nb):
         for i in range(p):
             k = min(i, last)
             for m in range(m_count):
                 mu[m, 0] = out[m, b, 2 * i] + base[b, k, 0]
                 mu[m, 1] = out[m, b, 2 * i + 1] + base[b, k, 1]
-                for c in range(2):  # softplus as NumPy's logaddexp(0, x)
-                    x = out[m, b, 2 * p + 3 * i + c]
-                    if x == zero:
-                        sp = zero + _LOGE2
-                    elif zero - x > zero:
-                        sp = zero + np.float32(math.log1p(np.float32(math.exp(x))))
-                    else:
-                        sp = x + np.float32(math.log1p(np.float32(math.exp(zero - x))))
-                    dg[m, c] = (sp + eps) * scale[m]
+                for c in range(2):
+                    dg[m, c] = (sp[m, b, 3 * i + c] + eps) * scale[m]
                 dg[m, 2] = out[m, b, 2 * p + 3 * i + 2] * scale[m]
             sx = mu[0, 0]
             sy = mu[0, 1]
@@ -567,3 +725,225 @@ def _mixture(out: np.ndarray, base: np.ndarray, scale: np.ndarray, eps: np.float
             cov[b, i, 0, 0] = c00 * inv_m
             cov[b, i, 0, 1] = cov[b, i, 1, 0] = c01 * inv_m
             cov[b, i, 1, 1] = c11 * inv_m
+
+
+# tanh in float32 (``_tanh``): an odd polynomial below |x| = 0.5625 (a near-minimax fit, relative error 1.3e-9),
+# 1 - 2 / (e^{2|x|} + 1) above, with e^y = 2^n e^r (n = round(y / ln 2), r = y - n ln 2 in two parts, e^r by its
+# Taylor polynomial of degree 7)
+_T1, _T2, _T3, _T4, _T5 = (np.float32(c) for c in (-0.33333313, 0.13332452, -0.053837426, 0.021007448,
+                                                    -0.0061797956))
+_LOG2E, _LN2_HI, _LN2_LO = np.float32(1.4426950408889634), np.float32(0.693359375), np.float32(-2.12194440e-4)
+_E2, _E3, _E4, _E5, _E6, _E7 = (np.float32(1.0 / math.factorial(i)) for i in range(2, 8))
+
+
+@numba.njit(inline="always", error_model="numpy")
+def _tanh(x: np.float32) -> np.float32:  # pragma: no cover - compiled
+    """tanh of a float32 within 1.5 ulp (NumPy's own: 1.4), in float32 arithmetic without a libm call, so that
+    a loop of it vectorises; |x| is clamped at 9.5 (tanh rounds to 1 there), NaN stays NaN."""
+    one = np.float32(1.0)
+    a = abs(x)
+    if a > np.float32(9.5):
+        a = np.float32(9.5)
+    s = x * x
+    small = x + x * s * (_T1 + s * (_T2 + s * (_T3 + s * (_T4 + s * _T5))))
+    y = a + a
+    t = y * _LOG2E + np.float32(0.5)
+    if not t < np.float32(28.0):  # NaN too: the integer conversion below must not see it
+        t = np.float32(28.0)
+    n = np.int32(t)
+    fn = np.float32(n)
+    r = (y - fn * _LN2_HI) - fn * _LN2_LO
+    e = (one + r * (one + r * (_E2 + r * (_E3 + r * (_E4 + r * (_E5 + r * (_E6 + r * _E7))))))) \
+        * np.float32(np.int32(1) << n)
+    large = one - np.float32(2.0) / (e + one)
+    if x < np.float32(0.0):
+        large = -large
+    return small if a < np.float32(0.5625) else large
+
+
+@numba.njit(inline="always", error_model="numpy")
+def _relu(x: np.float32) -> np.float32:  # pragma: no cover - compiled
+    """max(x, 0) as np.maximum(x, 0): NaN stays NaN."""
+    return np.float32(0.0) if x < np.float32(0.0) else x
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _gemm(x: np.ndarray, w: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """out (B, n) = x (B, k) @ w (k, n) in float32, each sum taken over k in order (as a plain loop would),
+    two rows and four k at a time so that a row of w read once serves eight products."""
+    rows, k_in, n = x.shape[0], w.shape[0], w.shape[1]
+    zero = np.float32(0.0)
+    b = 0
+    while b + 2 <= rows:
+        o0, o1 = out[b], out[b + 1]
+        for j in range(n):
+            o0[j] = zero
+            o1[j] = zero
+        k = 0
+        while k + 4 <= k_in:
+            w0, w1, w2, w3 = w[k], w[k + 1], w[k + 2], w[k + 3]
+            s0, s1, s2, s3 = x[b, k], x[b, k + 1], x[b, k + 2], x[b, k + 3]
+            t0, t1, t2, t3 = x[b + 1, k], x[b + 1, k + 1], x[b + 1, k + 2], x[b + 1, k + 3]
+            for j in range(n):
+                v0, v1, v2, v3 = w0[j], w1[j], w2[j], w3[j]
+                o0[j] = (((o0[j] + s0 * v0) + s1 * v1) + s2 * v2) + s3 * v3
+                o1[j] = (((o1[j] + t0 * v0) + t1 * v1) + t2 * v2) + t3 * v3
+            k += 4
+        while k < k_in:
+            wk = w[k]
+            s0, t0 = x[b, k], x[b + 1, k]
+            for j in range(n):
+                o0[j] += s0 * wk[j]
+                o1[j] += t0 * wk[j]
+            k += 1
+        b += 2
+    if b < rows:  # the last row of an odd count
+        o0 = out[b]
+        for j in range(n):
+            o0[j] = zero
+        k = 0
+        while k + 4 <= k_in:
+            w0, w1, w2, w3 = w[k], w[k + 1], w[k + 2], w[k + 3]
+            s0, s1, s2, s3 = x[b, k], x[b, k + 1], x[b, k + 2], x[b, k + 3]
+            for j in range(n):
+                o0[j] = (((o0[j] + s0 * w0[j]) + s1 * w1[j]) + s2 * w2[j]) + s3 * w3[j]
+            k += 4
+        while k < k_in:
+            wk = w[k]
+            s0 = x[b, k]
+            for j in range(n):
+                o0[j] += s0 * wk[j]
+            k += 1
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _dense(x: np.ndarray, w: np.ndarray, bias: np.ndarray, out: np.ndarray, relu: bool) -> None:  # pragma: no cover
+    """out (B, n) = x (B, k) @ w (k, n) + bias (n,) (``_gemm``, then the bias), through a ReLU if ``relu``."""
+    _gemm(x, w, out)
+    for b in range(out.shape[0]):
+        o = out[b]
+        for j in range(o.shape[0]):
+            v = o[j] + bias[j]
+            o[j] = _relu(v) if relu else v
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _gru_forward(pos_in: np.ndarray, nb_in: np.ndarray, mask: np.ndarray, centre: bool, w_in0: np.ndarray,
+                 w_in: np.ndarray, b_in: np.ndarray, w_hh: np.ndarray, b_hn: np.ndarray, hh_finite: np.ndarray,
+                 soc_w1: np.ndarray, soc_b1: np.ndarray, soc_w2: np.ndarray, soc_b2: np.ndarray,
+                 head_w1: np.ndarray, head_b1: np.ndarray, head_w2: np.ndarray, head_b2: np.ndarray,
+                 steps: np.ndarray, scale: np.ndarray, cv_residual: bool, eps: np.float32, mix: np.ndarray,
+                 cov: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``NumpyEnsemble._predict`` of a GRU ensemble in one call (the weights: ``_Fused``'s fields in order):
+    positions (B, h, 2) in m and neighbours (B, K, 2, 2) with their mask (B, K) (K = 0: no social pooling,
+    zeros), float64, rounded to float32 (after subtracting each row's last position with ``centre``) -> the
+    mixture mean mix (B, N_p, 2) and covariance cov (B, N_p, 2, 2), float32 throughout (see the module
+    docstring)."""
+    f32 = np.float32
+    rows, t_len = pos_in.shape[0], pos_in.shape[1]
+    k_nb = nb_in.shape[1]
+    pos = np.empty((rows, t_len, 2), dtype=f32)
+    nb = np.empty((rows, k_nb, 2, 2), dtype=f32)
+    for b in range(rows):
+        ox = pos_in[b, t_len - 1, 0] if centre else 0.0
+        oy = pos_in[b, t_len - 1, 1] if centre else 0.0
+        for t in range(t_len):
+            pos[b, t, 0] = pos_in[b, t, 0] - ox if centre else pos_in[b, t, 0]
+            pos[b, t, 1] = pos_in[b, t, 1] - oy if centre else pos_in[b, t, 1]
+        for k in range(k_nb):
+            for u in range(2):
+                nb[b, k, u, 0] = nb_in[b, k, u, 0] - ox if centre else nb_in[b, k, u, 0]
+                nb[b, k, u, 1] = nb_in[b, k, u, 1] - oy if centre else nb_in[b, k, u, 1]
+    n_steps = t_len - 1
+    layers, m_count, h = w_hh.shape[0], w_hh.shape[1], w_hh.shape[2]
+    g3 = 3 * h
+    social = soc_w1.shape[2] > 0
+    p = mix.shape[1]
+    zero, half = f32(0.0), f32(0.5)
+    # features (eq. (10)): backward differences and offsets from the last position, time-major
+    feats = np.empty((n_steps, rows, 4), dtype=f32)
+    for b in range(rows):
+        lx, ly = pos[b, t_len - 1, 0], pos[b, t_len - 1, 1]
+        for t in range(n_steps):
+            feats[t, b, 0] = pos[b, t + 1, 0] - pos[b, t, 0]
+            feats[t, b, 1] = pos[b, t + 1, 1] - pos[b, t, 1]
+            feats[t, b, 2] = pos[b, t + 1, 0] - lx
+            feats[t, b, 3] = pos[b, t + 1, 1] - ly
+    nb_x = np.empty((rows, k_nb, 5), dtype=f32)  # the neighbours' inputs, shared by the members
+    if social:
+        for b in range(rows):
+            lx, ly = pos[b, t_len - 1, 0], pos[b, t_len - 1, 1]
+            dx = lx - pos[b, t_len - 2, 0]
+            dy = ly - pos[b, t_len - 2, 1]
+            for k in range(k_nb):
+                rx = nb[b, k, 1, 0] - lx
+                ry = nb[b, k, 1, 1] - ly
+                nb_x[b, k, 0] = rx
+                nb_x[b, k, 1] = ry
+                nb_x[b, k, 2] = (nb[b, k, 1, 0] - nb[b, k, 0, 0]) - dx
+                nb_x[b, k, 3] = (nb[b, k, 1, 1] - nb[b, k, 0, 1]) - dy
+                nb_x[b, k, 4] = f32(1.0) / (f32(1.0) + np.sqrt(rx * rx + ry * ry))
+    state = np.empty((rows, h), dtype=f32)
+    gin = np.empty((rows, g3), dtype=f32)
+    acc = np.empty((rows, g3), dtype=f32)
+    seq = np.empty((n_steps if layers > 1 else 0, rows, h), dtype=f32)
+    width = head_w1.shape[1]
+    code = np.zeros((rows, width), dtype=f32)
+    hid = np.empty((rows, head_w1.shape[2]), dtype=f32)
+    out = np.empty((m_count, rows, head_w2.shape[2]), dtype=f32)
+    e1 = np.empty((rows * k_nb, h), dtype=f32)
+    e2 = np.empty((rows * k_nb, h), dtype=f32)
+    for m in range(m_count):
+        for layer in range(layers):
+            last = layer == layers - 1
+            wh = w_hh[layer, m]
+            bn = b_hn[layer, m]
+            state[:] = zero
+            for t in range(n_steps):
+                if layer == 0:
+                    _dense(feats[t], w_in0[m], b_in[layer, m], gin, False)
+                else:
+                    _dense(seq[t], w_in[layer - 1, m], b_in[layer, m], gin, False)
+                if t == 0 and hh_finite[layer]:  # h_0 = 0: no hidden products
+                    for b in range(rows):
+                        for j in range(2 * h):
+                            acc[b, j] = half + half * _tanh(gin[b, j])  # [r, z]
+                        for j in range(h):
+                            n = _tanh(acc[b, j] * bn[j] + gin[b, 2 * h + j])
+                            state[b, j] = n - acc[b, h + j] * n
+                else:
+                    _gemm(state, wh, acc)
+                    for b in range(rows):
+                        for j in range(2 * h):
+                            acc[b, j] = half + half * _tanh(acc[b, j] + gin[b, j])  # [r, z]
+                        for j in range(h):
+                            n = _tanh((acc[b, 2 * h + j] + bn[j]) * acc[b, j] + gin[b, 2 * h + j])
+                            state[b, j] = (state[b, j] - n) * acc[b, h + j] + n  # (1 - z) n + z h
+                if not last:
+                    seq[t] = state
+        code[:, :h] = state
+        if social:  # social pooling: the max over the unmasked neighbours' embeddings (>= 0: 0 without any)
+            _dense(nb_x.reshape(rows * k_nb, 5), soc_w1[m], soc_b1[m], e1, True)
+            _dense(e1, soc_w2[m], soc_b2[m], e2, True)
+            for b in range(rows):
+                for j in range(h):
+                    code[b, h + j] = zero
+                pooled = code[b, h:]
+                for k in range(k_nb):
+                    if mask[b, k]:
+                        e = e2[b * k_nb + k]
+                        for j in range(h):
+                            v, c = e[j], pooled[j]
+                            pooled[j] = v if v > c or v != v else c  # NaN propagates, as np.maximum
+        _dense(code, head_w1[m], head_b1[m], hid, True)
+        _dense(hid, head_w2[m], head_b2[m], out[m], False)
+    base = np.empty((rows, p if cv_residual else 1, 2), dtype=f32)
+    for b in range(rows):
+        lx, ly = pos[b, t_len - 1, 0], pos[b, t_len - 1, 1]
+        for i in range(base.shape[1]):
+            if cv_residual:  # the last position plus k d_{h-1}
+                base[b, i, 0] = lx + steps[i] * feats[n_steps - 1, b, 0]
+                base[b, i, 1] = ly + steps[i] * feats[n_steps - 1, b, 1]
+            else:
+                base[b, i, 0], base[b, i, 1] = lx, ly
+    _mixture(out, base, scale, eps, f32(1.0 / m_count), mix, cov)

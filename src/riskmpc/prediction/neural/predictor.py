@@ -11,10 +11,10 @@
    positions at t_last - dt_m and t_last (interpolated; the earlier one equals the later one when the
    neighbour's track starts after t_last - dt_m, as in training); the K nearest enter the network.
 2. Network. Mean offsets mu_k and covariances Sigma_k at tau_k = k dt_m after the last stamp
-   (k = 1 .. N_p), all obstacles in one batched forward pass (in NumPy, ``NumpyEnsemble``: the torch model's
-   numbers up to float32 rounding at a fraction of its call overhead; the torch model itself, on one thread,
-   for ensembles whose members cannot be stacked); each Sigma_k is multiplied by the calibration scale s_k
-   of the checkpoint.
+   (k = 1 .. N_p), all obstacles in one batched forward pass (``NumpyEnsemble``, compiled for a GRU ensemble
+   and in NumPy otherwise: the torch model's numbers up to float32 rounding at a fraction of its call
+   overhead; the torch model itself, on one thread, for ensembles whose members cannot be stacked); each
+   Sigma_k is multiplied by the calibration scale s_k of the checkpoint.
 3. Time mapping. The requested times are tau_i = (now - t_last) + i dt, i = 1 .. horizon, so the horizon
    and dt may differ from the model's:
    * 0 <= tau <= N_p dt_m: linear interpolation of mean and covariance between grid points, with the
@@ -24,8 +24,13 @@
      (mu_N - mu_{N-1}) / dt_m, the covariance grows as Sigma_N (tau / (N_p dt_m))^2 (the growth of a
      velocity uncertainty);
    * tau < 0 (``now`` before the last stamp): clamped to 0.
-4. Fallback. A track too short for the history, or a row whose output is not finite, is predicted by the
-   constant-velocity predictor of (8)-(9) and reported as ``sources[j] = "cv-fallback"``.
+4. Fallback. A track too short for the history, or a row whose output is not finite (or not positive
+   definite) at some step, is predicted by the constant-velocity predictor of (8)-(9) and reported as
+   ``sources[j] = "cv-fallback"``.
+
+The checks of step 4 and the time mapping of step 3 run in one compiled pass over the rows (``_finish``), as
+do the grid test of step 1 and the neighbour search; every row being then finite and positive definite, the
+``Prediction`` is made without its checks and copies.
 """
 
 from __future__ import annotations
@@ -36,10 +41,12 @@ from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numba
 import numpy as np
 
+from riskmpc.kernels import frozen
 from riskmpc.prediction.base import Predictor
-from riskmpc.prediction.neighbours import nearest_neighbours
+from riskmpc.prediction.neighbours import nearest_among_histories, nearest_neighbours
 from riskmpc.prediction.neural.inference import NumpyEnsemble
 from riskmpc.types import FloatArray, Prediction, Track
 
@@ -52,6 +59,7 @@ FALLBACK_SOURCE = "cv-fallback"
 PROTOCOLS: tuple[str, ...] = ("planner", "benchmark")
 _SPAN_TOL = 1e-6  # s
 _GRID_TOL = 1e-9  # in units of dt_m: a stamp this close to a history grid point is that point
+_EPS = float(np.finfo(float).eps)
 
 
 def shipped_model_path(protocol: str, kind: str = "pt") -> Path:
@@ -213,10 +221,15 @@ class NeuralPredictor:
         self.fallback = fallback if fallback is not None else _default_fallback()
         self.min_std = float(min_std)
         self.source = str(model.arch)
+        self._grid = self._offsets()  # the history's stamps relative to its last one
+        _on_grid(np.zeros((1, self.obs_length)), self._grid, 0.0)  # compiled now, not in a planning step
         # the NumPy copy of the weights now, not in the first step that has histories (~10 ms inside a loop),
         # and the compiled kernels (numba: compiled or loaded from its cache, ~10 ms)
         net = self._inference_model()
         nearest_neighbours(np.zeros((1, 2)), np.zeros((2, 2)), np.zeros((2, 2)), 1, np.array([0]))
+        nearest_among_histories(np.zeros((2, 2, 2)), 1)
+        self._map_times(np.zeros((1, self.pred_length, 2)), np.tile(np.eye(2), (1, self.pred_length, 1, 1)),
+                        np.ones((1, 1)))
         if isinstance(net, NumpyEnsemble):  # and its compiled mixture, through one prediction
             k = self.neighbours
             net.predict(np.zeros((1, self.obs_length, 2)), np.zeros((1, k, 2, 2)) if k else None,
@@ -283,15 +296,17 @@ class NeuralPredictor:
         is then the track's last h positions, as ``_histories`` finds; None otherwise (tracks too short, stamps
         that differ between tracks or off the grid)."""
         h = self.obs_length
-        if min(map(len, tracks)) < h:
+        times = [tr.times for tr in tracks]
+        if min([t.shape[0] for t in times]) < h:
             return None
-        stamps = np.array([tr.times[-h:] for tr in tracks])  # equal shapes: np.array stacks, 2x faster than stack
+        stamps = np.array([t[-h:] for t in times])  # equal shapes: np.array stacks, 2x faster than stack
         s0 = stamps[0]
+        t_end = float(s0[-1])
         # the tolerance also covers the round-off of large stamps (seconds since 1970: ~2.4e-7 s apart)
-        tol = _GRID_TOL * self.model_dt + 8.0 * np.finfo(float).eps * abs(float(s0[-1]))
-        if not (stamps == s0).all() or not (np.abs(s0 - (s0[-1] + self._offsets())) <= tol).all():
+        tol = _GRID_TOL * self.model_dt + 8.0 * _EPS * abs(t_end)
+        if not _on_grid(stamps, self._grid, tol):
             return None
-        return np.array([tr.positions[-h:] for tr in tracks]), float(s0[-1])
+        return np.array([tr.positions[-h:] for tr in tracks]), t_end
 
     def _history_neighbours(self, hist: FloatArray, centre: FloatArray | None = None,
                             late: np.ndarray | None = None) -> tuple[FloatArray, np.ndarray]:
@@ -302,6 +317,8 @@ class NeuralPredictor:
         k, rows = self.neighbours, hist.shape[0]
         if k == 0 or rows < 2:
             return np.zeros((rows, k, 2, 2)), np.zeros((rows, k), dtype=bool)
+        if centre is None and late is None:  # the compiled search reads the histories' last two points itself
+            return nearest_among_histories(hist, k)
         cur = hist[:, -1]
         prev = hist[:, -2] if late is None else np.where(late[:, None], cur, hist[:, -2])
         return nearest_neighbours(cur if centre is None else centre, cur, prev, k, np.arange(rows))
@@ -347,14 +364,14 @@ class NeuralPredictor:
         self, hist: FloatArray, neighbours: FloatArray, mask: np.ndarray
     ) -> tuple[FloatArray, FloatArray]:
         """Calibrated offsets (B, N_p, 2) from the last position and covariances (B, N_p, 2, 2)."""
-        origin = hist[:, -1:, :]
-        rel = hist - origin
-        nb_rel = neighbours - origin[:, :, None, :]
         net = self._inference_model()
         if isinstance(net, NumpyEnsemble):  # its covariances are symmetric by construction
-            mean_f, cov_f = net.predict(rel, nb_rel, mask)
+            mean_f, cov_f = net.predict_centred(hist, neighbours, mask)
             return mean_f.astype(float), np.multiply(cov_f, self.scales[:, None, None], dtype=float)
         else:
+            origin = hist[:, -1:, :]
+            rel = hist - origin
+            nb_rel = neighbours - origin[:, :, None, :]
             import torch
 
             threads = torch.get_num_threads()
@@ -392,39 +409,10 @@ class NeuralPredictor:
         self, offsets: FloatArray, cov: FloatArray, tau: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
         """Mean offsets and covariances at the times tau (B, H) after each last stamp (step 3 above)."""
-        b, n = offsets.shape[:2]
-        dtm = self.model_dt
-        h = tau.shape[1]
-        if b and h <= n and np.all(tau == tau[:1]):
-            grid = dtm * np.arange(1, h + 1)
-            if np.all(np.abs(tau[0] - grid) <= 1e-9 * dtm):  # the model's own grid: its outputs, exactly
-                return offsets[:, :h], cov[:, :h]
-        mean_ext = np.empty((b, n + 1, 2))  # grid k dt_m, k = 0 .. N_p
-        mean_ext[:, 0] = 0.0
-        mean_ext[:, 1:] = offsets
-        cov_ext = np.empty((b, n + 1, 2, 2))
-        cov_ext[:, 0] = np.eye(2) * self.min_std**2
-        cov_ext[:, 1:] = cov
-        tau = np.maximum(tau, 0.0)
-        t_end = n * dtm
-        inside = tau <= t_end + 1e-12
-        shared = bool(b) and bool(np.all(tau == tau[:1]))  # every row asks for the same times: one row of weights
-        x = np.clip((tau[:1] if shared else tau) / dtm, 0.0, float(n))  # (1 or B, H)
-        k = np.minimum(np.floor(x).astype(int), n - 1)
-        w = (x - k)[..., None]
-        # grid points k and k + 1 of every row: one column index for all rows, or one per row
-        at = (lambda a, kk: a[:, kk[0]]) if shared else (lambda a, kk: a[np.arange(b)[:, None], kk])
-        m_in = (1.0 - w) * at(mean_ext, k) + w * at(mean_ext, k + 1)
-        c_in = (1.0 - w[..., None]) * at(cov_ext, k) + w[..., None] * at(cov_ext, k + 1)
-        if np.all(inside):
-            return m_in, c_in
-        vel = (mean_ext[:, n] - mean_ext[:, n - 1]) / dtm  # (B, 2), m/s
-        extra = np.maximum(tau - t_end, 0.0)[..., None]
-        m_out = mean_ext[:, n][:, None, :] + extra * vel[:, None, :]
-        growth = (np.maximum(tau, t_end) / t_end) ** 2
-        c_out = cov_ext[:, n][:, None] * growth[..., None, None]
-        mean = np.where(inside[..., None], m_in, m_out)
-        covs = np.where(inside[..., None, None], c_in, c_out)
+        b, h = offsets.shape[0], tau.shape[1]
+        mean, covs = np.empty((b, h, 2)), np.empty((b, h, 2, 2))
+        _finish(frozen(offsets), frozen(cov), frozen(np.zeros((b, 2))), frozen(tau), self.model_dt,
+                self.min_std**2, False, mean, covs, np.ones(b, dtype=np.bool_))
         return mean, covs
 
     def predict(self, tracks: Sequence[Track], horizon: int, dt: float, now: float | None = None) -> Prediction:
@@ -451,58 +439,164 @@ class NeuralPredictor:
         if j == 0:
             return Prediction.empty(horizon, float(dt))
         chosen = tracks if rows is None else [tracks[int(i)] for i in targets]
-        mean = np.zeros((j, horizon, 2))
-        cov = np.zeros((j, horizon, 2, 2))
-        sources = [self.source] * j
+        steps = dt * np.arange(1, horizon + 1)
         grid = self._grid_histories(tracks) if rows is None else None
         if grid is not None:  # the common case of a robot's tracker: histories and neighbours are slices
             hist, t_end = grid
-            ok = np.ones(j, dtype=bool)
-            use = targets
-            t_last, last_pos = np.full(j, t_end), hist[:, -1]
             nb, nb_mask = self._history_neighbours(hist)
+            offsets, covs = self._network(hist, nb, nb_mask)
+            # every row asks for the same times (a (1, H) tau serves them all); each row is either the network's
+            # or the fallback's
+            tau = (steps if now is None else (float(now) - t_end) + steps)[None, :]
+            mean, cov = np.empty((j, horizon, 2)), np.empty((j, horizon, 2, 2))
+            ok = np.empty(j, dtype=np.bool_)
+            _finish(frozen(offsets), frozen(covs), frozen(hist[:, -1]), frozen(tau), self.model_dt, self.min_std**2,
+                    True, mean, cov, ok)
         else:
             table = _TrackTable(tracks)
             hist, ok = self._histories(table, targets)
             use = np.flatnonzero(ok)
-            t_last, last_pos = table.last[targets], table.last_position[targets]
+            mean, cov = np.zeros((j, horizon, 2)), np.zeros((j, horizon, 2, 2))
             if use.size:
                 nb, nb_mask = self._neighbours(table, targets[use], hist[use] if rows is None else None)
-        if use.size:
-            offsets, covs = self._network(hist if use.size == j else hist[use], nb, nb_mask)
-            # finite rows (a NaN or an infinity anywhere makes the row's sum non-finite), positive definite at
-            # every step (the Cholesky form guarantees it up to round-off); a row whose sum or determinant
-            # overflows (absurd inputs) fails the check and is predicted by the fallback
-            with np.errstate(over="ignore", invalid="ignore"):
-                b = offsets.shape[0]
-                finite = np.isfinite(np.add.reduce(offsets.reshape(b, -1), axis=1)
-                                     + np.add.reduce(covs.reshape(b, -1), axis=1))
-                det = covs[..., 0, 0] * covs[..., 1, 1] - covs[..., 0, 1] * covs[..., 1, 0]
-                finite &= np.logical_and.reduce((covs[..., 0, 0] > 0) & (det > 0), axis=1)
-            if finite.all():  # the common case: no row to move to the fallback, no selection to copy
-                good = use
-            else:
+                offsets, covs = self._network(hist if use.size == j else hist[use], nb, nb_mask)
+                start = np.zeros(use.size) if now is None else float(now) - table.last[targets[use]]
+                tau = start[:, None] + steps[None, :]
+                finite = np.empty(use.size, dtype=np.bool_)
+                m, c = np.zeros((use.size, horizon, 2)), np.zeros((use.size, horizon, 2, 2))
+                _finish(frozen(offsets), frozen(covs), frozen(table.last_position[targets[use]]), frozen(tau),
+                        self.model_dt, self.min_std**2, True, m, c, finite)
+                mean[use], cov[use] = m, c
                 ok[use[~finite]] = False
-                good = use[finite]
-                offsets, covs = offsets[finite], covs[finite]
-            if good.size:
-                start = np.zeros(good.size) if now is None else float(now) - t_last[good]
-                tau = start[:, None] + dt * np.arange(1, horizon + 1)[None, :]
-                m, c = self._map_times(offsets, covs, tau)
-                mean[good] = last_pos[good][:, None, :] + m
-                cov[good] = c
-        fb = np.flatnonzero(~ok)
-        if fb.size:
+        sources = (self.source,) * j
+        if not ok.all():
+            fb = np.flatnonzero(~ok)
             fp = self.fallback.predict([chosen[i] for i in fb], horizon, float(dt), now=now)
             mean[fb] = fp.mean
             cov[fb] = fp.cov
-            for i in fb:
-                sources[i] = FALLBACK_SOURCE
-        return Prediction(
-            mean=mean,
-            cov=cov,
-            ids=tuple(t.id for t in chosen),
-            radii=np.array([t.radius for t in chosen], dtype=float),
-            dt=float(dt),
-            sources=tuple(sources),
-        )
+            sources = tuple(FALLBACK_SOURCE if not good else self.source for good in ok)
+        # every row is finite (``_finish`` checked the network's, the fallback's is a Prediction) and positive
+        # definite, of the right shapes: the Prediction without its checks and copies
+        return _prediction(mean, cov, tuple([t.id for t in chosen]),
+                           np.array([t.radius for t in chosen], dtype=float), float(dt), sources)
+
+
+def _prediction(mean: FloatArray, cov: FloatArray, ids: tuple[int, ...], radii: FloatArray, dt: float,
+                sources: tuple[str, ...]) -> Prediction:
+    """The ``Prediction`` of arrays known to pass its checks (finite, the shapes of J rows), read-only."""
+    out = object.__new__(Prediction)
+    for a in (mean, cov, radii):
+        a.setflags(write=False)
+    for name, value in (("mean", mean), ("cov", cov), ("ids", ids), ("radii", radii), ("dt", dt),
+                        ("sources", sources)):
+        object.__setattr__(out, name, value)
+    return out
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _on_grid(stamps: np.ndarray, offsets: np.ndarray, tol: float) -> bool:  # pragma: no cover - compiled
+    """Whether every row of stamps (J, h) is the first one and that one is its last stamp plus ``offsets``
+    (h,) to ``tol``."""
+    s0 = stamps[0]
+    for j in range(1, stamps.shape[0]):
+        for i in range(stamps.shape[1]):
+            if not stamps[j, i] == s0[i]:
+                return False
+    t_end = s0[-1]
+    for i in range(stamps.shape[1]):
+        if not abs(s0[i] - (t_end + offsets[i])) <= tol:
+            return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _finish(offsets: np.ndarray, cov: np.ndarray, origin: np.ndarray, tau: np.ndarray, dtm: float, min_var: float,
+            check: bool, mean_out: np.ndarray, cov_out: np.ndarray, good: np.ndarray) -> None:  # pragma: no cover
+    """Steps 3 (and the check of step 4) for B rows of the network's calibrated offsets (B, N_p, 2) and
+    covariances (B, N_p, 2, 2) at the times tau (B or 1, H) after their last stamps: ``good[b]`` says whether
+    row b is usable (with ``check``: finite, its sum of all entries included, so that an overflow fails,
+    positive definite at every step, and finite at every requested time; else every row), and each usable
+    row's mean origin[b] + offset and its covariance at tau go into mean_out[b] (H, 2) and cov_out[b] (H, 2, 2)
+    (the other rows' are left undefined).
+    When every usable row asks for the model's own grid (tau_i = i dt_m to 1e-9 dt_m, H <= N_p) the outputs are
+    the network's, exactly; else linear interpolation between grid points from the anchor (0, min_var I) at
+    tau = 0, and beyond N_p dt_m the last velocity and a covariance growing as (tau / (N_p dt_m))^2."""
+    b_count, n = offsets.shape[0], offsets.shape[1]
+    h = tau.shape[1]
+    last_row = tau.shape[0] - 1  # one row of tau: every row's
+    for b in range(b_count):
+        ok = True
+        if check:
+            total = 0.0
+            for i in range(n):
+                total += offsets[b, i, 0] + offsets[b, i, 1]
+            for i in range(n):
+                c00, c01, c10, c11 = cov[b, i, 0, 0], cov[b, i, 0, 1], cov[b, i, 1, 0], cov[b, i, 1, 1]
+                total += ((c00 + c01) + c10) + c11
+                if not (c00 > 0.0 and c00 * c11 - c01 * c10 > 0.0):
+                    ok = False
+            if not np.isfinite(total):
+                ok = False
+        good[b] = ok
+    # the model's own grid for every usable row: its outputs as they are
+    native = h <= n
+    first = -1
+    for b in range(b_count):
+        if not native:
+            break
+        if not good[b]:
+            continue
+        if first < 0:
+            first = b
+            for i in range(h):
+                if not abs(tau[min(b, last_row), i] - dtm * (i + 1)) <= 1e-9 * dtm:
+                    native = False
+        else:
+            for i in range(h):
+                if tau[min(b, last_row), i] != tau[min(first, last_row), i]:
+                    native = False
+    t_end = n * dtm
+    for b in range(b_count):
+        if not good[b]:
+            continue
+        ox, oy = origin[b, 0], origin[b, 1]
+        for i in range(h):
+            if native:
+                mean_out[b, i, 0] = ox + offsets[b, i, 0]
+                mean_out[b, i, 1] = oy + offsets[b, i, 1]
+                for u in range(2):
+                    for v in range(2):
+                        cov_out[b, i, u, v] = cov[b, i, u, v]
+                continue
+            t = max(tau[min(b, last_row), i], 0.0)
+            if t <= t_end + 1e-12:  # between grid points k and k + 1 (k = 0: the anchor)
+                x = min(max(t / dtm, 0.0), float(n))
+                k = min(int(np.floor(x)), n - 1)
+                w = x - k
+                for d in range(2):
+                    lo = offsets[b, k - 1, d] if k > 0 else 0.0
+                    mean_out[b, i, d] = (ox, oy)[d] + ((1.0 - w) * lo + w * offsets[b, k, d])
+                for u in range(2):
+                    for v in range(2):
+                        lo = cov[b, k - 1, u, v] if k > 0 else (min_var if u == v else 0.0)
+                        cov_out[b, i, u, v] = (1.0 - w) * lo + w * cov[b, k, u, v]
+            else:  # beyond the last grid point: its velocity, and a growing covariance
+                extra = max(t - t_end, 0.0)
+                growth = (max(t, t_end) / t_end) ** 2
+                for d in range(2):
+                    last = offsets[b, n - 1, d]
+                    before = offsets[b, n - 2, d] if n > 1 else 0.0
+                    vel = (last - before) / dtm
+                    mean_out[b, i, d] = (ox, oy)[d] + (last + extra * vel)
+                for u in range(2):
+                    for v in range(2):
+                        cov_out[b, i, u, v] = cov[b, n - 1, u, v] * growth
+        if check:  # an overflow on the way (absurd inputs) leaves the row to the fallback too
+            for i in range(h):
+                for d in range(2):
+                    if not np.isfinite(mean_out[b, i, d]):
+                        good[b] = False
+                for u in range(2):
+                    for v in range(2):
+                        if not np.isfinite(cov_out[b, i, u, v]):
+                            good[b] = False
