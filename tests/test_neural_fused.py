@@ -330,7 +330,9 @@ from riskmpc.types import Track
 
 kernels = {f"{m.__name__}.{a}": v for m in (cv, neighbours, online, inference, predictor)
            for a, v in vars(m).items() if isinstance(v, CPUDispatcher)}
-compile_kernels()  # what the planner compiles (the fallback's CV filter among them)
+import sys
+if sys.argv[1] == "planner":
+    compile_kernels()  # what the planner compiles before its predictor
 pred = OnlineCalibratedPredictor(NeuralPredictor.shipped("planner"))
 before = {k: len(d.signatures) for k, d in kernels.items()}
 rng = np.random.default_rng(0)
@@ -349,10 +351,11 @@ print(f"compiled in the loop: {grew}" if grew else "ok")
 
 
 @pytest.mark.slow
-def test_no_prediction_kernel_compiles_after_construction() -> None:
+@pytest.mark.parametrize("context", ["planner", "standalone"])
+def test_no_prediction_kernel_compiles_after_construction(context: str) -> None:
     """In a fresh process, the neural predictor calibrated online compiles (or loads) all its kernels when it
-    is built (after the planner's own, the fallback's CV filter among them): predictions of any layout (one
-    obstacle or many, on the model's grid or off it, short tracks for the fallback, another horizon) compile
-    nothing more."""
-    out = subprocess.run([sys.executable, "-c", _NO_COMPILE], capture_output=True, text=True, timeout=600)
+    is built, its fallback's CV filter among them, inside a planner (after the planner's own kernels) or alone:
+    predictions of any layout (one obstacle or many, on the model's grid or off it, short tracks for the
+    fallback, another horizon) compile nothing more."""
+    out = subprocess.run([sys.executable, "-c", _NO_COMPILE, context], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stdout + out.stderr[-2000:]

@@ -219,6 +219,12 @@ class NeuralPredictor:
                 )
         self.scales = np.ones(self.pred_length) if scales is None else scales
         self.fallback = fallback if fallback is not None else _default_fallback()
+        from riskmpc.prediction.cv import ConstantVelocityPredictor
+
+        if isinstance(self.fallback, ConstantVelocityPredictor):  # its filter's kernels now, not at a short track
+            self.fallback.predict([Track(id=0, times=np.array([0.0]), positions=np.zeros((1, 2)), radius=0.3),
+                                   Track(id=1, times=np.array([-0.1, 0.0]), positions=np.zeros((2, 2)), radius=0.3)],
+                                  2, 0.1)
         self.min_std = float(min_std)
         self.source = str(model.arch)
         self._grid = self._offsets()  # the history's stamps relative to its last one
