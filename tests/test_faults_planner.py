@@ -12,6 +12,8 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from riskmpc.config import planner_config
 from riskmpc.planning.planner import Planner, PlanningError
@@ -189,6 +191,54 @@ def test_a_faulty_predictor_is_replaced_by_constant_velocity_with_a_warning(capl
     assert r.prediction.horizon == CFG.prediction_horizon
     assert np.all(np.isfinite(r.prediction.mean))
     assert any("faulty-predictor" in m and "constant velocity" in m for m in _warnings(caplog))
+
+
+def _reference_fault(mean: np.ndarray, cov: np.ndarray, radii: np.ndarray) -> str | None:
+    """The number checks of ``prediction_fault`` in NumPy (its form before they were compiled)."""
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov)) and np.all(np.isfinite(radii))):
+        return "returned non-finite numbers"
+    a, b, c, d = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 0], cov[..., 1, 1]
+    if not (np.all(a > 0) and np.all(d > 0) and np.all(a * d - b * c > 0) and np.allclose(b, c)):
+        return "returned a covariance that is not symmetric positive definite"
+    return None
+
+
+@given(st.integers(1, 6), st.integers(1, 5), st.integers(0, 2**32 - 1),
+       st.sampled_from(["none", "nan", "inf", "radius", "diag", "det", "asym", "near-asym"]))
+@settings(max_examples=200, deadline=None)
+def test_the_prediction_check_is_the_numpy_rule(j, n, seed, fault):
+    from riskmpc.planning.perceive import prediction_fault
+
+    rng = np.random.default_rng(seed)
+    mean = rng.normal(0.0, 3.0, (j, n, 2))
+    root = rng.normal(0.0, 0.5, (j, n, 2, 2))
+    cov = root @ np.swapaxes(root, -1, -2) + 1e-3 * np.eye(2)
+    radii = rng.uniform(0.1, 0.5, j)
+    at = (int(rng.integers(j)), int(rng.integers(n)))
+    if fault == "nan":
+        mean[at + (int(rng.integers(2)),)] = np.nan
+    elif fault == "inf":
+        cov[at + (int(rng.integers(2)), int(rng.integers(2)))] = -np.inf
+    elif fault == "radius":
+        radii[at[0]] = np.nan
+    elif fault == "diag":
+        cov[at + (1, 1)] = -abs(cov[at + (1, 1)])
+    elif fault == "det":
+        cov[at + (0, 1)] = cov[at + (1, 0)] = 1.5 * math.sqrt(cov[at + (0, 0)] * cov[at + (1, 1)])
+    elif fault in ("asym", "near-asym"):  # off-diagonals apart by more, or less, than numpy.allclose allows
+        tol = 1e-8 + 1e-5 * abs(cov[at + (1, 0)])
+        cov[at + (0, 1)] = cov[at + (1, 0)] + (3.0 if fault == "asym" else 0.3) * tol
+    prediction = Prediction.__new__(Prediction)  # the numbers as given, past the type's own validation
+    for name, value in (("mean", mean), ("cov", cov), ("radii", radii), ("ids", tuple(range(j))), ("dt", 0.15),
+                        ("sources", ("cv",) * j)):
+        object.__setattr__(prediction, name, value)
+    tracks = [Track(id=i, times=np.array([0.0]), positions=np.zeros((1, 2)), radius=0.3) for i in range(j)]
+    cfg = planner_config(prediction_horizon=n)
+    assert prediction_fault(prediction, tracks, cfg) == _reference_fault(mean, cov, radii)
+    if fault in ("none", "near-asym"):
+        assert prediction_fault(prediction, tracks, cfg) is None
+    else:
+        assert prediction_fault(prediction, tracks, cfg) is not None
 
 
 def test_strict_mode_raises_on_a_faulty_predictor():

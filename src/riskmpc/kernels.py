@@ -39,7 +39,8 @@ def dispatchers() -> dict[str, Any]:
 
     out: dict[str, Any] = {}
     for name in ("riskmpc.model.dynamics", "riskmpc.mapping.occupancy", "riskmpc.mapping.static_points",
-                 "riskmpc.planning.risk", "riskmpc.planning.costs.map", "riskmpc.planning.solvers.lattice",
+                 "riskmpc.planning.perceive", "riskmpc.planning.risk", "riskmpc.planning.costs.map",
+                 "riskmpc.planning.solvers.lattice",
                  "riskmpc.planning.solvers.nlp.parameters",
                  "riskmpc.planning.solvers.nlp.window", "riskmpc.planning.solvers.acados.ocp",
                  "riskmpc.prediction.cv", "riskmpc.prediction.neighbours", "riskmpc.prediction.online",

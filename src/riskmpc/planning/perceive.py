@@ -15,9 +15,11 @@ import math
 import time
 from collections.abc import Sequence
 
+import numba
 import numpy as np
 
 from riskmpc.config import GridConfig, PlannerConfig
+from riskmpc.kernels import frozen
 from riskmpc.mapping.occupancy import OccupancyGridMap
 from riskmpc.mapping.static_points import scan_points, static_points, thin_points
 from riskmpc.model.limits import clip_controls, reach_bound
@@ -67,12 +69,40 @@ def prediction_fault(prediction: object, tracks: Sequence[Track], cfg: PlannerCo
     if mean.shape != (*want, 2) or cov.shape != (*want, 2, 2) or np.shape(prediction.radii) != want[:1]:
         return (f"returned mean {mean.shape}, cov {cov.shape}, radii {np.shape(prediction.radii)} for "
                 f"{want[0]} tracks and a horizon of {want[1]} (mean {(*want, 2)} expected)")
-    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov)) and np.all(np.isfinite(prediction.radii))):
+    try:
+        arrays = frozen(mean), frozen(cov), frozen(prediction.radii)
+    except (TypeError, ValueError):
+        return "returned numbers that are not real"
+    code = _prediction_check(*arrays)
+    if code == 1:
         return "returned non-finite numbers"
-    a, b, c, d = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 0], cov[..., 1, 1]
-    if not (np.all(a > 0) and np.all(d > 0) and np.all(a * d - b * c > 0) and np.allclose(b, c)):
+    if code == 2:
         return "returned a covariance that is not symmetric positive definite"
     return None
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _prediction_check(mean: np.ndarray, cov: np.ndarray, radii: np.ndarray) -> int:  # pragma: no cover - compiled
+    """``prediction_fault``'s number checks in one pass: 1 if any of mean (J, N, 2), cov (J, N, 2, 2) or radii
+    (J,) is not finite, else 2 if a covariance is not symmetric positive definite (a > 0, d > 0, a d - b c > 0
+    and b, c equal as ``numpy.allclose`` has it: |b - c| <= 1e-8 + 1e-5 |c|), else 0."""
+    for j in range(radii.shape[0]):
+        if not math.isfinite(radii[j]):
+            return 1
+    for j in range(mean.shape[0]):
+        for i in range(mean.shape[1]):
+            if not (math.isfinite(mean[j, i, 0]) and math.isfinite(mean[j, i, 1])):
+                return 1
+            for r in range(2):
+                for k in range(2):
+                    if not math.isfinite(cov[j, i, r, k]):
+                        return 1
+    for j in range(cov.shape[0]):
+        for i in range(cov.shape[1]):
+            a, b, c, d = cov[j, i, 0, 0], cov[j, i, 0, 1], cov[j, i, 1, 0], cov[j, i, 1, 1]
+            if not (a > 0.0 and d > 0.0 and a * d - b * c > 0.0 and abs(b - c) <= 1e-8 + 1e-5 * abs(c)):
+                return 2
+    return 0
 
 
 def predict_tracks(obs: Observation, predictor: Predictor, cfg: PlannerConfig) -> Prediction:
@@ -206,6 +236,7 @@ def compile_kernels() -> None:
     obs = Observation(time=0.1, robot=RobotState(x=0.5, y=0.5, heading=0.0, v=0.0, w=0.0), goal=(1.5, 1.5),
                       tracks=[track], scan=scan)
     prediction = ConstantVelocityPredictor().predict([track], cfg.prediction_horizon, cfg.dt, now=0.1)
+    prediction_fault(prediction, [track], cfg)
     data = problem_data(obs, prediction, grid.as_grid(), np.zeros(2), cfg)
     controls, states = clip_controls(np.zeros((cfg.prediction_horizon, 2)), data.x0, cfg)
     costs_and_risk(states[None], controls[None], data, cfg)  # safety slacks, collision risk, map cells
