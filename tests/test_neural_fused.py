@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from riskmpc.prediction.neighbours import nearest_among_histories, nearest_neighbours
-from riskmpc.prediction.neural import inference
+from riskmpc.prediction.neural import fused as fused_kernels
 from riskmpc.prediction.neural.inference import NumpyEnsemble
 from riskmpc.prediction.neural.models import EnsembleModel, TrajectoryModel
 from riskmpc.prediction.neural.predictor import NeuralPredictor, _finish, shipped_model_path
@@ -155,13 +155,13 @@ def test_fused_pass_non_finite_weights_and_inputs() -> None:
 @numba.njit(error_model="numpy")
 def _apply_tanh(a: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
     for i in range(a.size):
-        out[i] = inference._tanh(a[i])
+        out[i] = fused_kernels._tanh(a[i])
 
 
 @numba.njit(error_model="numpy")
 def _apply_softplus(a: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
     for i in range(a.size):
-        out[i] = inference._softplus(a[i])
+        out[i] = fused_kernels._softplus(a[i])
 
 
 def _ulps(got: np.ndarray, exact: np.ndarray) -> np.ndarray:
@@ -200,7 +200,7 @@ def test_gemm_sums_in_input_order(rows: int, k: int, n: int) -> None:
     w = gen.normal(0.0, 1.0, (k, n)).astype(F32)
     w.setflags(write=False)
     out = np.empty((rows, n), dtype=F32)
-    inference._gemm(x, w, out)
+    fused_kernels._gemm(x, w, out)
     want = np.zeros((rows, n), dtype=F32)
     for i in range(k):
         want += x[:, i : i + 1] * w[i]
@@ -322,13 +322,13 @@ _NO_COMPILE = r"""
 from numba.core.registry import CPUDispatcher
 import numpy as np
 from riskmpc.prediction import cv, neighbours, online
-from riskmpc.prediction.neural import inference, predictor
+from riskmpc.prediction.neural import fused, inference, predictor
 from riskmpc.prediction.neural.predictor import NeuralPredictor
 from riskmpc.prediction.online import OnlineCalibratedPredictor
 from riskmpc.planning.perceive import compile_kernels
 from riskmpc.types import Track
 
-kernels = {f"{m.__name__}.{a}": v for m in (cv, neighbours, online, inference, predictor)
+kernels = {f"{m.__name__}.{a}": v for m in (cv, neighbours, online, inference, fused, predictor)
            for a, v in vars(m).items() if isinstance(v, CPUDispatcher)}
 import sys
 if sys.argv[1] == "planner":

@@ -44,7 +44,7 @@ def dispatchers() -> dict[str, Any]:
                  "riskmpc.planning.solvers.nlp.parameters",
                  "riskmpc.planning.solvers.nlp.window", "riskmpc.planning.solvers.acados.ocp",
                  "riskmpc.prediction.cv", "riskmpc.prediction.neighbours", "riskmpc.prediction.online",
-                 "riskmpc.prediction.neural.inference", "riskmpc.prediction.neural.predictor"):
+                 "riskmpc.prediction.neural.fused", "riskmpc.prediction.neural.predictor"):
         mod = importlib.import_module(name)
         for attr, value in vars(mod).items():
             if isinstance(value, CPUDispatcher):
