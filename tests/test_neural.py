@@ -205,22 +205,22 @@ def test_numpy_ensemble_masked_neighbours_and_large_batches() -> None:
             for _ in range(20):
                 outs.append(fast.predict(x, nb, mask)[0])
 
-        workers = [threading.Thread(target=work) for _ in range(2)]
-        for w in workers:
-            w.start()
-        for w in workers:
-            w.join()
-        assert len(outs) == 40 and all(np.array_equal(o, big[0]) for o in outs)
+        def two_threads() -> list[np.ndarray]:
+            outs.clear()
+            workers = [threading.Thread(target=work) for _ in range(2)]
+            for w in workers:
+                w.start()
+            for w in workers:
+                w.join()
+            return outs
+
+        outs_numpy = two_threads()
+        assert len(outs_numpy) == 40 and all(np.array_equal(o, big[0]) for o in outs_numpy)
         assert threads() == before and inference._limit_depth == 0
         # the compiled pass (no BLAS, no limit) from two threads at once: the same numbers every time
         fast.fused = True
-        outs.clear()
-        workers = [threading.Thread(target=work) for _ in range(2)]
-        for w in workers:
-            w.start()
-        for w in workers:
-            w.join()
-        assert len(outs) == 40 and all(np.array_equal(o, got[0]) for o in outs)
+        outs_fused = two_threads()
+        assert len(outs_fused) == 40 and all(np.array_equal(o, got[0]) for o in outs_fused)
         assert threads() == before and inference._limit_depth == 0
 
 
